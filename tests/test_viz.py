@@ -1,0 +1,159 @@
+"""Tests for prjax.viz: colour maps, panels, 16-bit PNG round trip, curves."""
+import json
+
+import cv2
+import numpy as np
+import pytest
+
+from prjax import viz
+
+H, W = 24, 32
+
+
+def _frame(seed=0):
+    rng = np.random.default_rng(seed)
+    rgb = rng.random((H, W, 3)).astype(np.float32)
+    gt = rng.uniform(0.5, 10.0, (H, W, 1)).astype(np.float32)
+    gt[:3] = 0  # no ground truth on the top rows
+    sparse = np.zeros_like(gt)
+    idx = rng.choice(H * W, 40, replace=False)
+    sparse.flat[idx] = gt.flat[idx]
+    pred = (gt + rng.normal(0, 0.1, gt.shape)).clip(0.5, None).astype(np.float32)
+    planes = rng.integers(0, 16, (H, W, 1)).astype(np.int32)
+    conf = rng.random((H, W, 1)).astype(np.float32)
+    return rgb, sparse, pred, planes, conf, gt
+
+
+def _is_img(a, shape=(H, W, 3)):
+    return a.shape == shape and a.dtype == np.uint8
+
+
+def test_colorize_depth():
+    d = np.linspace(0, 5, H * W, dtype=np.float32).reshape(H, W)
+    d[0, 0], d[0, 1] = np.nan, 0.0
+    for x in (d, d[..., None]):
+        c = viz.colorize_depth(x)
+        assert _is_img(c)
+    c = viz.colorize_depth(d, 1.0, 4.0)
+    assert (c[0, 0] == 0).all() and (c[0, 1] == 0).all()  # NaN and 0 -> black
+    assert (c.reshape(-1, 3)[2:].max(axis=1) > 0).all()  # valid pixels: jet has no black
+    # Same vmin/vmax -> same colour for the same depth.
+    a = viz.colorize_depth(np.full((2, 2), 3.0), 1.0, 4.0)
+    b = viz.colorize_depth(np.array([[3.0, 1.0], [2.0, 4.0]]), 1.0, 4.0)
+    assert (a[0, 0] == b[0, 0]).all() and not (b[0, 1] == b[0, 0]).all()
+    with pytest.raises(ValueError):
+        viz.colorize_depth(np.ones((2, 3, 4)))
+    with pytest.raises(ValueError, match="colour map"):
+        viz.colorize_depth(d, cmap="no_such_map")
+
+
+def test_colorize_error_confidence_planes():
+    rgb, sparse, pred, planes, conf, gt = _frame()
+    e = viz.colorize_error(pred, gt)
+    assert _is_img(e)
+    assert (e[:3] == 0).all() and (e[3:].reshape(-1, 3).max(axis=1) > 0).all()
+    with pytest.raises(ValueError, match="shape"):
+        viz.colorize_error(pred[:10], gt)
+    c = viz.colorize_confidence(conf)
+    assert _is_img(c)
+    p = viz.colorize_planes(planes, 16)
+    assert _is_img(p)
+    # One colour per plane, distinct planes distinct colours.
+    colours = {tuple(p[y, x]) for y, x in zip(*np.nonzero(planes[..., 0] == 5))}
+    assert len(colours) == 1
+    lut = viz.colorize_planes(np.arange(16)[None], 16)[0]
+    assert len({tuple(c) for c in lut}) == 16
+    # Reversed scheme: plane 0 gets the colour of the far end of the depth map.
+    far = viz.colorize_depth(np.array([[1.0, 2.0]]), 1.0, 2.0)[0, 1]
+    assert (lut[0] == far).all()
+    q = viz.colorize_planes(np.array([[0, 1, -1, 16]]), 16, cmap="tab20", reverse=False)
+    assert (q[0, 2] == 0).all() and (q[0, 3] == 0).all() and not (q[0, 0] == q[0, 1]).all()
+
+
+def test_draw_sparse():
+    rgb, sparse, *_ = _frame()
+    for r in (0, 1, 2):
+        out = viz.draw_sparse(rgb, sparse, radius=r)
+        assert _is_img(out)
+    out0 = viz.draw_sparse(None, sparse, radius=0)
+    assert ((out0.max(axis=-1) > 0) == (sparse[..., 0] > 0)).all()
+    out2 = viz.draw_sparse(None, sparse, radius=2)
+    assert (out2.max(axis=-1) > 0).sum() > (sparse > 0).sum()  # dilated
+    with pytest.raises(ValueError, match="differ"):
+        viz.draw_sparse(rgb[:10], sparse)
+
+
+def test_prediction_panel_tiles():
+    rgb, sparse, pred, planes, conf, gt = _frame()
+    pad = 2
+    full = viz.prediction_panel(rgb, sparse, pred, planes, conf, gt, num_planes=16, ncols=3)
+    assert full.dtype == np.uint8 and full.ndim == 3
+    tiles = viz.panel_tiles(rgb, sparse, pred, planes, conf, gt, num_planes=16)
+    assert [t[0] for t in tiles][:5] == ["RGB", "sparse", "prediction", "planes", "confidence"]
+    assert len(tiles) == 7  # + ground truth + error
+    assert full.shape == (3 * H + 2 * pad, 3 * W + 2 * pad, 3)
+    no_gt = viz.panel_tiles(rgb, sparse, pred, planes, conf)
+    assert len(no_gt) == 5
+    p = viz.prediction_panel(rgb, sparse, pred, planes, conf, ncols=5)
+    assert p.shape == (H, 5 * W + 4 * pad, 3)
+    p = viz.prediction_panel((rgb * 255).astype(np.uint8), sparse, pred)
+    assert p.shape == (H, 3 * W + 2 * pad, 3)
+    assert len(viz.panel_tiles(rgb, sparse, pred, gt=gt)) == 5
+    # Wide frames (KITTI-like) stack vertically by default.
+    wide = np.zeros((10, 40, 3), np.uint8)
+    s = np.zeros((10, 40), np.float32)
+    s[5, 5] = 3.0
+    p = viz.prediction_panel(wide, s, np.full((10, 40), 3.0, np.float32), gt=s)
+    assert p.shape == (5 * 10 + 4 * pad, 40, 3)
+    with pytest.raises(ValueError):
+        viz.prediction_panel(rgb, sparse[:5], pred)
+
+
+def test_save_png(tmp_path):
+    rgb = np.zeros((H, W, 3), np.uint8)
+    rgb[..., 0] = 200  # pure red
+    p = viz.save_png(tmp_path / "sub" / "a.png", rgb)
+    back = cv2.imread(str(p), cv2.IMREAD_COLOR)
+    assert back is not None and back.shape == (H, W, 3)
+    assert (back[..., 2] == 200).all() and (back[..., :2] == 0).all()  # BGR on disk
+    with pytest.raises(ValueError, match="uint8"):
+        viz.save_png(tmp_path / "b.png", rgb.astype(np.float32))
+
+
+def test_depth_png16_round_trip(tmp_path):
+    rng = np.random.default_rng(0)
+    d = rng.uniform(0.1, 90.0, (H, W)).astype(np.float32)
+    d[0, :4] = [0.0, np.nan, -1.0, np.inf]
+    d[1, 0] = 300.0  # beyond 65535 / 256 m
+    p = viz.save_depth_png16(tmp_path / "d.png", d[..., None])
+    raw = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
+    assert raw.dtype == np.uint16 and raw.shape == (H, W)
+    assert (raw[0, :4] == 0).all() and raw[1, 0] == 65535
+    np.testing.assert_array_equal(raw[5, 5], np.round(d[5, 5] * 256).astype(np.uint16))
+    back = viz.read_depth_png16(p)
+    assert back.shape == (H, W, 1) and back.dtype == np.float32
+    ok = np.isfinite(d) & (d > 0) & (d < 255)
+    assert np.abs(back[..., 0][ok] - d[ok]).max() <= 0.5 / 256 + 1e-6
+    assert (back[..., 0][~(np.isfinite(d) & (d > 0))] == 0).all()
+    with pytest.raises(FileNotFoundError):
+        viz.read_depth_png16(tmp_path / "missing.png")
+    viz.save_png(tmp_path / "rgb.png", np.zeros((4, 4, 3), np.uint8))
+    with pytest.raises(ValueError, match="16-bit"):
+        viz.read_depth_png16(tmp_path / "rgb.png")
+
+
+def test_plot_curves(tmp_path):
+    recs = [{"step": s, "loss": 1.0 / (s + 1), "ce": 0.5 / (s + 1), "lr": 1e-3} for s in range(0, 200, 10)]
+    recs += [{"epoch": e, "split": "val", "rmse": 1.0 - 0.1 * e, "delta1": 0.5 + 0.05 * e} for e in range(4)]
+    recs.append({"step": 5, "loss": float("nan"), "note": "text is skipped"})
+    path = tmp_path / "log.jsonl"
+    path.write_text("\n".join(json.dumps(r) for r in recs) + "\n\n")
+    out = viz.plot_curves(path, tmp_path / "plots" / "curves.png", keys=["loss", "ce", "rmse"])
+    img = cv2.imread(str(out))
+    assert img is not None and img.ndim == 3 and img.shape[0] > 50
+    out2 = viz.plot_curves(recs, tmp_path / "all.png", logy=True)
+    assert cv2.imread(str(out2)) is not None
+    with pytest.raises(ValueError, match="nothing to plot"):
+        viz.plot_curves(recs, tmp_path / "none.png", keys=["no_such_key"])
+    with pytest.raises(FileNotFoundError):
+        viz.plot_curves(tmp_path / "missing.jsonl", tmp_path / "x.png")
