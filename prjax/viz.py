@@ -29,7 +29,6 @@ __all__ = [
     "panel_tiles",
     "plot_curves",
     "prediction_panel",
-    "read_depth_png16",
     "save_depth_png16",
     "save_png",
     "tile_images",
@@ -380,19 +379,6 @@ def save_depth_png16(path, depth_m) -> pathlib.Path:
     if not cv2.imwrite(str(p), v):
         raise OSError(f"could not write {p}")
     return p
-
-
-def read_depth_png16(path) -> np.ndarray:
-    """Read a KITTI 16-bit depth PNG -> (H, W, 1) float32 metres (value / 256), 0 = invalid."""
-    p = pathlib.Path(path)
-    if not p.is_file():
-        raise FileNotFoundError(f"no depth PNG at {p}")
-    v = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
-    if v is None:
-        raise ValueError(f"{p} is not a readable image")
-    if v.dtype != np.uint16 or v.ndim != 2:
-        raise ValueError(f"{p} is not a single-channel 16-bit PNG (got {v.dtype}, shape {v.shape})")
-    return (v.astype(np.float32) / np.float32(PNG16_SCALE))[..., None]
 
 
 # ----------------------------------------------------------------------------- curves

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from prjax import viz
+from prjax.data.io import DataError, read_depth_png
 
 H, W = 24, 32
 
@@ -130,16 +131,16 @@ def test_depth_png16_round_trip(tmp_path):
     assert raw.dtype == np.uint16 and raw.shape == (H, W)
     assert (raw[0, :4] == 0).all() and raw[1, 0] == 65535
     np.testing.assert_array_equal(raw[5, 5], np.round(d[5, 5] * 256).astype(np.uint16))
-    back = viz.read_depth_png16(p)
+    back = read_depth_png(p)[..., None]  # the loaders' reader reads what viz writes
     assert back.shape == (H, W, 1) and back.dtype == np.float32
     ok = np.isfinite(d) & (d > 0) & (d < 255)
     assert np.abs(back[..., 0][ok] - d[ok]).max() <= 0.5 / 256 + 1e-6
     assert (back[..., 0][~(np.isfinite(d) & (d > 0))] == 0).all()
-    with pytest.raises(FileNotFoundError):
-        viz.read_depth_png16(tmp_path / "missing.png")
+    with pytest.raises(DataError, match="not found"):
+        read_depth_png(tmp_path / "missing.png")
     viz.save_png(tmp_path / "rgb.png", np.zeros((4, 4, 3), np.uint8))
     with pytest.raises(ValueError, match="16-bit"):
-        viz.read_depth_png16(tmp_path / "rgb.png")
+        read_depth_png(tmp_path / "rgb.png")
 
 
 def test_plot_curves(tmp_path):

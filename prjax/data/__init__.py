@@ -15,6 +15,24 @@ list on the host and never enters a compiled step.
 
 Depth is in metres everywhere inside prjax; units change only at the edges
 (16-bit PNG = m x 256, KITTI tables in mm and 1/km).
+
+Sources (each implements the dataset protocol ``len(ds)`` and
+``ds.get(index, epoch=0) -> Sample``, deterministic in (seed, index, epoch);
+evaluation splits ignore ``epoch`` and draw their sparse points from
+``sparse.eval_rng(index, seed)``, so every evaluation sees the same input):
+
+* ``synthetic.SyntheticDataset`` - procedural indoor (NYU-like) / outdoor
+  (KITTI-like) RGB-D scenes, the embedded default (no download).
+* ``nyu.NYUDataset`` - NYU Depth V2 h5 files (sparse-to-dense / NLSPN layout).
+* ``kitti.KITTIDataset`` - KITTI Depth Completion (official train/val tree,
+  ``selval`` = depth_selection/val_selection_cropped, ``lidar`` = lidar_frames).
+* ``folder.FolderDataset`` / ``folder.load_frame`` - the user's own frames
+  (``image/``, ``sparse/``, optional ``gt/`` and ``intrinsics/``, matched by stem).
+
+``pipeline.make_dataset(config.data, split, seed)`` picks one from the config;
+``pipeline.BatchIterator`` batches it with background prefetch, per-epoch
+shuffling, sharding and exact resume (``state()`` / ``restore()``).  Bad input
+raises ``io.DataError`` (a ``ValueError``) naming the file.
 """
 
 BATCH_KEYS = ("rgb", "sparse", "gt", "K")

@@ -1,0 +1,143 @@
+"""The user's own frames: a folder of RGB images with sparse depth beside them.
+
+Layout (frames matched by file stem; the first folder name found of each row is used)::
+
+    <path>/
+      image/ | rgb/                        <stem>.png | .jpg | .jpeg    colour image
+      sparse/ | velodyne_raw/              <stem>.png | .npy            sparse depth (required)
+      gt/ | groundtruth/ | groundtruth_depth/   <stem>.png | .npy       ground truth (optional)
+      intrinsics/                          <stem>.txt                   9 numbers of K, row by row (optional)
+      K.txt | intrinsics.txt               one K for every frame (optional)
+
+Depth PNGs are 16-bit, metres = value / ``depth_scale`` (256 as KITTI; 1000 for
+millimetre PNGs); ``.npy`` files hold float metres.  0 = no measurement.  When a
+``gt`` folder exists every frame must have its ground truth; without one ``gt`` is
+all zeros (no metric can be computed, prediction still works).  Without
+intrinsics K is a placeholder: fx = fy = W, principal point at the image centre.
+
+KITTI's ``lidar_frames`` (image/, velodyne_raw/, intrinsics/) reads as such a
+folder.  ``load_frame`` reads one (rgb, sparse[, gt]) triple by file names.
+With ``height`` / ``width`` set, frames are cropped to that size (``crop`` =
+"center" | "bottom"; K shifted accordingly).
+"""
+from __future__ import annotations
+
+import pathlib
+
+import numpy as np
+
+from prjax.data.io import (IMAGE_EXTS, DataError, check_same_size, crop_intrinsics, crop_offsets, make_sample,
+                           read_depth, read_intrinsics_txt, read_rgb)
+
+RGB_DIRS = ("image", "rgb")
+SPARSE_DIRS = ("sparse", "velodyne_raw")
+GT_DIRS = ("gt", "groundtruth", "groundtruth_depth")
+DEPTH_EXTS = (".png", ".npy")
+
+
+def default_intrinsics(height: int, width: int) -> np.ndarray:
+    """Placeholder K when none is given: fx = fy = width, centred principal point."""
+    return np.array([[width, 0, (width - 1) / 2], [0, width, (height - 1) / 2], [0, 0, 1]], np.float32)
+
+
+def _crop(sample_parts, height, width, crop, name):
+    rgb, sparse, gt, K = sample_parts
+    if not height and not width:
+        return rgb, sparse, gt, K
+    h, w = rgb.shape[:2]
+    height, width = height or h, width or w
+    y0, x0 = crop_offsets(h, w, height, width, crop, name)
+    sl = (slice(y0, y0 + height), slice(x0, x0 + width))
+    return rgb[sl], sparse[sl], gt[sl], crop_intrinsics(K, x0, y0)
+
+
+def load_frame(rgb_path, sparse_path, gt_path=None, depth_scale: float = 256.0, K=None,
+               height: int | None = None, width: int | None = None, crop: str = "center",
+               name: str | None = None) -> dict:
+    """One Sample from files: RGB image, sparse depth (16-bit PNG / depth_scale or .npy metres),
+    optional ground truth, optional K (3x3 array or a path to a 9-number text file)."""
+    rgb = read_rgb(rgb_path)
+    sparse = read_depth(sparse_path, depth_scale)
+    check_same_size(rgb, sparse, "sparse depth", sparse_path)
+    if gt_path is not None:
+        gt = read_depth(gt_path, depth_scale)
+        check_same_size(rgb, gt, "ground truth", gt_path)
+    else:
+        gt = np.zeros_like(sparse)
+    if K is None:
+        K = default_intrinsics(*rgb.shape[:2])
+    elif isinstance(K, (str, pathlib.Path)):
+        K = read_intrinsics_txt(K)
+    K = np.asarray(K, np.float32).reshape(3, 3)
+    name = name or pathlib.Path(rgb_path).stem
+    rgb, sparse, gt, K = _crop((rgb, sparse, gt, K), height, width, crop, rgb_path)
+    return make_sample(rgb, sparse, gt, K, name)
+
+
+def _first_dir(root: pathlib.Path, names) -> pathlib.Path | None:
+    for n in names:
+        if (root / n).is_dir():
+            return root / n
+    return None
+
+
+def _find(folder: pathlib.Path, stem: str, exts) -> pathlib.Path | None:
+    for e in exts:
+        p = folder / (stem + e)
+        if p.is_file():
+            return p
+    return None
+
+
+class FolderDataset:
+    """Frames of a folder (see the module docstring); dataset protocol len / get(index, epoch)."""
+
+    def __init__(self, path, depth_scale: float = 256.0, height: int | None = None, width: int | None = None,
+                 crop: str = "center", K=None, max_samples: int = 0, require_gt: bool = False):
+        self.root = pathlib.Path(path)
+        if not self.root.is_dir():
+            raise DataError(f"folder not found: {self.root}")
+        rgb_dir = _first_dir(self.root, RGB_DIRS)
+        sparse_dir = _first_dir(self.root, SPARSE_DIRS)
+        if rgb_dir is None or sparse_dir is None:
+            raise DataError(f"folder {self.root} needs an image/ (or rgb/) and a sparse/ (or velodyne_raw/) "
+                            f"sub-folder with frames matched by file stem")
+        gt_dir = _first_dir(self.root, GT_DIRS)
+        if require_gt and gt_dir is None:
+            raise DataError(f"folder {self.root} has no gt/ sub-folder but ground truth is required")
+        k_dir = self.root / "intrinsics" if (self.root / "intrinsics").is_dir() else None
+        k_all = next((self.root / n for n in ("K.txt", "intrinsics.txt") if (self.root / n).is_file()), None)
+        images = sorted(p for p in rgb_dir.iterdir() if p.suffix.lower() in IMAGE_EXTS and p.is_file())
+        if not images:
+            raise DataError(f"empty folder: no images ({'/'.join(IMAGE_EXTS)}) in {rgb_dir}")
+        self.frames = []
+        for img in images:
+            sp = _find(sparse_dir, img.stem, DEPTH_EXTS)
+            if sp is None:
+                raise DataError(f"no sparse depth for {img.name}: expected {sparse_dir / (img.stem + '.png')} "
+                                f"or .npy")
+            gt = None
+            if gt_dir is not None:
+                gt = _find(gt_dir, img.stem, DEPTH_EXTS)
+                if gt is None:
+                    raise DataError(f"no ground truth for {img.name}: expected {gt_dir / (img.stem + '.png')} "
+                                    f"or .npy")
+            kf = _find(k_dir, img.stem, (".txt",)) if k_dir is not None else None
+            self.frames.append((img, sp, gt, kf or k_all))
+        if max_samples and max_samples > 0:
+            self.frames = self.frames[:max_samples]
+        self.depth_scale = float(depth_scale)
+        self.height, self.width, self.crop = height, width, crop
+        self.K = None if K is None else np.asarray(K, np.float32)
+        self.has_gt = gt_dir is not None
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+    def get(self, index: int, epoch: int = 0) -> dict:
+        img, sp, gt, kf = self.frames[index]
+        K = self.K if self.K is not None else kf
+        return load_frame(img, sp, gt, self.depth_scale, K, self.height, self.width, self.crop, name=img.stem)
+
+    def __getitem__(self, index: int) -> dict:
+        return self.get(index)

@@ -1,0 +1,223 @@
+"""Shared readers, checks and geometric helpers for the data sources.
+
+Every reader validates what it reads and raises :class:`DataError` (a
+``ValueError``) naming the offending file: missing or unreadable files, RGB and
+depth of different sizes, an h5 without ``rgb``/``depth``, depth maps that are
+clearly in millimetres where metres are expected, 8-bit depth PNGs, empty
+folders.  Nothing here imports JAX.
+"""
+from __future__ import annotations
+
+import os
+import pathlib
+
+import cv2
+import numpy as np
+
+# OpenCV's own threads fight with the pipeline's worker threads; one each.
+cv2.setNumThreads(1)
+
+
+class DataError(ValueError):
+    """Bad or missing input data; the message names the file."""
+
+
+PathLike = str | os.PathLike
+
+IMAGE_EXTS = (".png", ".jpg", ".jpeg", ".ppm", ".bmp")
+
+# Decoded depth above this many metres means a wrong unit / scale (mm as m).
+MAX_PLAUSIBLE_DEPTH = 300.0
+# Median valid depth above this (metres) means millimetres (NYU, .npy inputs).
+MAX_PLAUSIBLE_MEDIAN = 200.0
+
+
+def _require_file(path: PathLike) -> pathlib.Path:
+    p = pathlib.Path(path)
+    if not p.is_file():
+        raise DataError(f"file not found: {p}")
+    return p
+
+
+def read_rgb(path: PathLike) -> np.ndarray:
+    """An 8-bit colour image as (H, W, 3) uint8 RGB (grey images are expanded)."""
+    p = _require_file(path)
+    img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise DataError(f"cannot read image (corrupt or unsupported format): {p}")
+    if img.dtype == np.uint16:
+        img = (img >> 8).astype(np.uint8)
+    if img.dtype != np.uint8:
+        raise DataError(f"unsupported image dtype {img.dtype}: {p}")
+    if img.ndim == 2:
+        img = np.repeat(img[:, :, None], 3, axis=2)
+    elif img.shape[2] == 4:
+        img = cv2.cvtColor(img, cv2.COLOR_BGRA2RGB)
+    elif img.shape[2] == 3:
+        img = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+    else:
+        raise DataError(f"image with {img.shape[2]} channels: {p}")
+    return img
+
+
+def check_metres(depth: np.ndarray, path: PathLike, *, max_depth: float = MAX_PLAUSIBLE_DEPTH,
+                 max_median: float = MAX_PLAUSIBLE_MEDIAN) -> np.ndarray:
+    """Raise DataError when a depth map in metres looks like millimetres."""
+    if not np.all(np.isfinite(depth)):
+        raise DataError(f"depth map contains NaN or inf: {path}")
+    valid = depth[depth > 0]
+    if valid.size:
+        med = float(np.median(valid))
+        mx = float(valid.max())
+        if med > max_median or mx > max_depth:
+            raise DataError(
+                f"depth looks like millimetres, not metres (median {med:.1f}, max {mx:.1f} after "
+                f"decoding; expected metres, max {max_depth:g}); check the unit / depth_scale: {path}")
+    if np.any(depth < 0):
+        raise DataError(f"negative depth values: {path}")
+    return depth
+
+
+def read_depth_png(path: PathLike, scale: float = 256.0, *,
+                   max_depth: float = MAX_PLAUSIBLE_DEPTH) -> np.ndarray:
+    """A 16-bit depth PNG as (H, W) float32 metres = value / scale, 0 = invalid."""
+    p = _require_file(path)
+    raw = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
+    if raw is None:
+        raise DataError(f"cannot read depth image (corrupt or unsupported format): {p}")
+    if raw.ndim != 2:
+        raise DataError(f"depth PNG must have one channel, got shape {raw.shape}: {p}")
+    if raw.dtype != np.uint16:
+        raise DataError(f"depth PNG must be 16-bit (uint16, metres x {scale:g}), got {raw.dtype}: {p}")
+    depth = raw.astype(np.float32) / np.float32(scale)
+    return check_metres(depth, p, max_depth=max_depth, max_median=max_depth)
+
+
+def read_depth_npy(path: PathLike) -> np.ndarray:
+    """A .npy depth map in metres, (H, W) or (H, W, 1), as (H, W) float32."""
+    p = _require_file(path)
+    try:
+        d = np.load(p, allow_pickle=False)
+    except Exception as e:  # noqa: BLE001 - any failure is an unreadable file
+        raise DataError(f"cannot read .npy depth ({e}): {p}") from e
+    if d.ndim == 3 and d.shape[2] == 1:
+        d = d[:, :, 0]
+    if d.ndim != 2:
+        raise DataError(f".npy depth must be (H, W), got shape {d.shape}: {p}")
+    d = np.nan_to_num(d.astype(np.float32), nan=0.0, posinf=0.0, neginf=0.0)
+    return check_metres(d, p)
+
+
+def read_depth(path: PathLike, scale: float = 256.0) -> np.ndarray:
+    """Depth from a 16-bit PNG (value / scale) or a .npy in metres."""
+    if str(path).lower().endswith(".npy"):
+        return read_depth_npy(path)
+    return read_depth_png(path, scale)
+
+
+def read_intrinsics_txt(path: PathLike) -> np.ndarray:
+    """A text file with the 9 numbers of K (row by row) as (3, 3) float32."""
+    p = _require_file(path)
+    try:
+        vals = np.loadtxt(p, dtype=np.float64).ravel()
+    except Exception as e:  # noqa: BLE001
+        raise DataError(f"cannot parse intrinsics ({e}): {p}") from e
+    if vals.size == 12:  # a 3x4 projection matrix
+        vals = vals.reshape(3, 4)[:, :3].ravel()
+    if vals.size != 9:
+        raise DataError(f"intrinsics file must hold 9 numbers (3x3 K), got {vals.size}: {p}")
+    return vals.reshape(3, 3).astype(np.float32)
+
+
+def read_kitti_calib(path: PathLike) -> dict:
+    """A KITTI calibration text file (``key: numbers`` lines) as a dict of float64 arrays."""
+    p = _require_file(path)
+    out = {}
+    with open(p) as f:
+        for line in f:
+            if ":" not in line:
+                continue
+            k, v = line.split(":", 1)
+            try:
+                out[k.strip()] = np.array(v.split(), dtype=np.float64)
+            except ValueError:
+                continue  # e.g. calib_time
+    return out
+
+
+def check_same_size(rgb: np.ndarray, depth: np.ndarray, what: str, path: PathLike) -> None:
+    if rgb.shape[:2] != depth.shape[:2]:
+        raise DataError(
+            f"RGB and {what} have different sizes: rgb {rgb.shape[1]}x{rgb.shape[0]}, "
+            f"{what} {depth.shape[1]}x{depth.shape[0]} (W x H): {path}")
+
+
+# ----------------------------------------------------------------------------- geometry
+
+def crop_intrinsics(K: np.ndarray, x0: float, y0: float) -> np.ndarray:
+    K = np.array(K, np.float32, copy=True)
+    K[0, 2] -= x0
+    K[1, 2] -= y0
+    return K
+
+
+def scale_intrinsics(K: np.ndarray, sx: float, sy: float | None = None) -> np.ndarray:
+    """K of an image resized by (sx, sy), with pixel-centre alignment (as cv2.resize)."""
+    sy = sx if sy is None else sy
+    K = np.array(K, np.float32, copy=True)
+    K[0, 0] *= sx
+    K[1, 1] *= sy
+    K[0, 1] *= sx
+    K[0, 2] = (K[0, 2] + 0.5) * sx - 0.5
+    K[1, 2] = (K[1, 2] + 0.5) * sy - 0.5
+    return K
+
+
+def flip_intrinsics(K: np.ndarray, width: int) -> np.ndarray:
+    K = np.array(K, np.float32, copy=True)
+    K[0, 2] = (width - 1) - K[0, 2]
+    return K
+
+
+def crop_offsets(h: int, w: int, height: int, width: int, mode: str = "center",
+                 path: PathLike = "") -> tuple[int, int]:
+    """(y0, x0) of a height x width crop of an h x w image; mode "center" | "bottom"."""
+    if height > h or width > w:
+        raise DataError(f"frame {w}x{h} is smaller than the crop {width}x{height} (W x H): {path}")
+    x0 = (w - width) // 2
+    y0 = h - height if mode == "bottom" else (h - height) // 2
+    return y0, x0
+
+
+def make_sample(rgb: np.ndarray, sparse: np.ndarray, gt: np.ndarray, K: np.ndarray, name: str) -> dict:
+    """Assemble a Sample dict (rgb uint8 or float -> float32 [0, 1]; depth maps -> (H, W, 1))."""
+    if rgb.dtype == np.uint8:
+        rgb = rgb.astype(np.float32) * np.float32(1.0 / 255.0)
+    rgb = np.ascontiguousarray(rgb, dtype=np.float32)
+    sparse = np.ascontiguousarray(sparse, dtype=np.float32)
+    gt = np.ascontiguousarray(gt, dtype=np.float32)
+    if sparse.ndim == 2:
+        sparse = sparse[:, :, None]
+    if gt.ndim == 2:
+        gt = gt[:, :, None]
+    return {"rgb": rgb, "sparse": sparse, "gt": gt, "K": np.asarray(K, np.float32), "name": name}
+
+
+def color_jitter(rgb: np.ndarray, rng: np.random.Generator, strength: float = 0.4) -> np.ndarray:
+    """Brightness, contrast and saturation jitter (factors in [1-s, 1+s], random order as
+    torchvision's ColorJitter(0.4, 0.4, 0.4) in sparse-to-dense); rgb float32 in [0, 1]."""
+    grey_w = np.array([0.299, 0.587, 0.114], np.float32)
+    out = rgb.astype(np.float32, copy=True)
+    factors = rng.uniform(1 - strength, 1 + strength, size=3).astype(np.float32)
+    for op in rng.permutation(3):
+        f = factors[op]
+        if op == 0:
+            out = out * f
+        elif op == 1:
+            mean = np.float32((out @ grey_w).mean())
+            out = (out - mean) * f + mean
+        else:
+            grey = (out @ grey_w)[..., None]
+            out = (out - grey) * f + grey
+        np.clip(out, 0.0, 1.0, out=out)
+    return out

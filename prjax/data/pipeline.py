@@ -1,0 +1,318 @@
+"""Dataset construction from ``config.data`` and the batching iterator.
+
+``make_dataset(data_config, split, seed)`` builds the source named by
+``data_config.dataset`` (synthetic | nyu | kitti | folder).
+
+``BatchIterator`` turns a dataset (``len``, ``get(index, epoch)``) into Batch
+dicts (see :mod:`prjax.data`) with background prefetch::
+
+    it = BatchIterator(ds, batch_size=8, seed=0, shuffle=True, drop_last=True,
+                       prefetch=2, num_workers=2)
+    it.restore(saved_state)          # optional: continue a run exactly
+    for batch in it:                 # infinite by default (num_epochs=None)
+        step(batch)
+        state = it.state()           # {"epoch": e, "position": p}: save with the checkpoint
+        if done: break
+    it.close()                       # or use ``with BatchIterator(...) as it:``
+
+* Order: epoch ``e`` visits ``permutation(SeedSequence([seed, e]))`` of the
+  indices (identity when ``shuffle=False``); samples are produced with
+  ``dataset.get(index, epoch=e)``, so augmentation and sparse draws are seeded
+  by (dataset seed, index, epoch) and do not depend on threads or timing.
+* Sharding (multi-process): shard ``k`` of ``n`` takes ``perm[k::n]`` of every
+  epoch's permutation - disjoint, covering, deterministic.  With ``drop_last``
+  every shard gets the same number of batches (``(len // n) // batch_size``), so
+  the processes stay in step; ``batch_size`` is the per-process batch.
+* ``state()`` is the position of the *next* batch: epoch and number of batches
+  already consumed in it (``{"epoch": e + 1, "position": 0}`` after the last one).
+  ``restore(state)`` continues exactly: the batches after a restore equal the
+  uninterrupted ones.
+* ``num_epochs=1, shuffle=False, drop_last=False`` is one evaluation pass
+  (iteration stops after it); ``epoch_batches(epoch)`` yields one epoch
+  synchronously (no threads).
+* Sample production runs in ``num_workers`` threads, feeding a bounded queue of
+  ``prefetch`` ready batches; errors in a worker (e.g. a :class:`DataError`
+  naming a bad file) are re-raised in the consumer.  ``close()`` stops and joins
+  every thread; it is also called by ``__exit__`` and ``__del__``.
+"""
+from __future__ import annotations
+
+import concurrent.futures as cf
+import pathlib
+import queue
+import threading
+from collections import deque
+
+import numpy as np
+
+from prjax.data import BATCH_KEYS
+from prjax.data.io import DataError
+
+_SENTINEL_END = "end"
+_SENTINEL_ERR = "error"
+
+
+# ----------------------------------------------------------------------------- datasets
+
+def make_dataset(data_config, split: str, seed: int):
+    """The dataset named by ``data_config.dataset`` for ``split`` ("train" | "val").
+
+    synthetic: ``SyntheticDataset(scene, train_size | val_size, height, width, seed, split,
+               sparse, num_sparse)``; both splits use (height, width); ``sparse="given"``
+               means the scene's own sensor (lidar outdoors, uniform indoors).
+    nyu:       ``NYUDataset(path, split, height, width, num_sparse, ...)``, augmentation from
+               ``augment`` and ``aug_*`` (train only); always uniform sparse draws (``num_sparse`` points).
+    kitti:     train: ``path/data_depth_velodyne/train`` bottom crops of (height, width);
+               val: the selected validation set ``path/depth_selection/val_selection_cropped``
+               when present, else ``data_depth_velodyne/val``, at the eval crop
+               352 x width.  ``split`` may also be "selval" | "lidar" explicitly.  The sparse
+               input is always read from disk (velodyne_raw); flip and colour jitter only.
+    folder:    ``FolderDataset(path, depth_scale=256, height, width)`` (centre crop when
+               height/width are set and the frames are larger).
+    ``val_size`` > 0 caps the number of validation frames for the file-based sources.
+    """
+    c = data_config
+    name = c.dataset
+    is_train = split == "train"
+    cap = 0 if is_train else int(c.get("val_size", 0))
+    aug = dict(augment=bool(c.get("augment", True)) and is_train,
+               aug_scale=bool(c.get("aug_scale", True)), aug_rotate=bool(c.get("aug_rotate", True)),
+               aug_color=bool(c.get("aug_color", True)), aug_flip=bool(c.get("aug_flip", True)))
+    if name == "synthetic":
+        from prjax.data.synthetic import SyntheticDataset
+        if split not in ("train", "val"):
+            raise ValueError(f"synthetic data has splits 'train' and 'val', got {split!r}")
+        sparse = c.sparse
+        if sparse == "given":  # nothing is on disk: the natural sensor of the scene
+            sparse = "lidar" if c.scene == "outdoor" else "uniform"
+        size = int(c.train_size) if is_train else int(c.val_size)
+        return SyntheticDataset(scene=c.scene, size=size, height=int(c.height), width=int(c.width), seed=seed,
+                                split=split, sparse=sparse, num_sparse=int(c.num_sparse))
+    if not c.path:
+        raise DataError(f"config.data.path must name the {name} dataset root")
+    if name == "nyu":
+        from prjax.data.nyu import NYUDataset
+        return NYUDataset(c.path, split=split, height=int(c.height), width=int(c.width), seed=seed,
+                          num_sparse=int(c.num_sparse), max_samples=cap, **aug)
+    if name == "kitti":
+        from prjax.data.kitti import KITTIDataset
+        ksplit = split
+        if split == "val":
+            sel = pathlib.Path(c.path) / "depth_selection" / "val_selection_cropped"
+            ksplit = "selval" if sel.is_dir() else "val"
+        height = int(c.height) if is_train else 352
+        return KITTIDataset(c.path, split=ksplit, height=height, width=int(c.width), seed=seed,
+                            max_samples=cap, augment=aug["augment"], aug_color=aug["aug_color"],
+                            aug_flip=aug["aug_flip"])
+    if name == "folder":
+        from prjax.data.folder import FolderDataset
+        return FolderDataset(c.path, height=int(c.height) or None, width=int(c.width) or None,
+                             max_samples=cap)
+    raise ValueError(f"unknown config.data.dataset {name!r}: synthetic | nyu | kitti | folder")
+
+
+# ----------------------------------------------------------------------------- batching
+
+def stack_samples(samples: list[dict]) -> dict:
+    """Stack Sample dicts into a Batch (float32 arrays for BATCH_KEYS, ``name`` a list)."""
+    first = samples[0]
+    for s in samples[1:]:
+        for k in BATCH_KEYS:
+            if s[k].shape != first[k].shape:
+                raise DataError(
+                    f"cannot batch frames of different sizes: {first['name']} has {k} {first[k].shape}, "
+                    f"{s['name']} has {s[k].shape}; crop them to one size (data.height / data.width) "
+                    f"or use batch_size=1")
+    batch = {k: np.stack([s[k] for s in samples]).astype(np.float32, copy=False) for k in BATCH_KEYS}
+    batch["name"] = [s["name"] for s in samples]
+    return batch
+
+
+class _Plan:
+    """The batch order (no reference to the iterator, so that the producer thread does
+    not keep an abandoned iterator alive)."""
+
+    def __init__(self, n, batch_size, seed, shuffle, drop_last, shard_index, shard_count, steps_per_epoch,
+                 num_epochs):
+        self.n, self.batch_size, self.seed, self.shuffle, self.drop_last = n, batch_size, seed, shuffle, drop_last
+        self.shard_index, self.shard_count = shard_index, shard_count
+        self.steps_per_epoch, self.num_epochs = steps_per_epoch, num_epochs
+
+    def epoch_indices(self, epoch: int) -> np.ndarray:
+        n = self.n
+        if self.shuffle:
+            perm = np.random.default_rng(np.random.SeedSequence([self.seed, int(epoch)])).permutation(n)
+        else:
+            perm = np.arange(n)
+        if self.drop_last:
+            perm = perm[: (n // self.shard_count) * self.shard_count]
+        mine = perm[self.shard_index::self.shard_count]
+        if self.drop_last:
+            mine = mine[: self.steps_per_epoch * self.batch_size]
+        return mine
+
+    def schedule(self, epoch: int, position: int, one_epoch: bool = False):
+        """(epoch, position, indices) of every batch from (epoch, position) on."""
+        b = self.batch_size
+        while self.num_epochs is None or epoch < self.num_epochs or one_epoch:
+            idx = self.epoch_indices(epoch)
+            for p in range(position, self.steps_per_epoch):
+                yield epoch, p, idx[p * b:(p + 1) * b]
+            if one_epoch:
+                return
+            epoch, position = epoch + 1, 0
+
+
+def _put(q, stop, item) -> bool:
+    while not stop.is_set():
+        try:
+            q.put(item, timeout=0.1)
+            return True
+        except queue.Full:
+            continue
+    return False
+
+
+def _emit(q, stop, plan, item) -> bool:
+    e, p, futs = item
+    batch = stack_samples([f.result() for f in futs])
+    nxt = (e, p + 1) if p + 1 < plan.steps_per_epoch else (e + 1, 0)
+    return _put(q, stop, (nxt, batch))
+
+
+def _produce(plan, get, pool, q, stop, epoch, position):
+    """Producer thread: submits the samples of the next batches to the worker pool (one
+    batch ahead of the one being assembled) and puts finished batches on ``q``."""
+    pending = deque()
+    try:
+        for e, p, idx in plan.schedule(epoch, position):
+            if stop.is_set():
+                return
+            pending.append((e, p, [pool.submit(get, int(i), e) for i in idx]))
+            while len(pending) > 1:
+                if not _emit(q, stop, plan, pending.popleft()):
+                    return
+        while pending:
+            if not _emit(q, stop, plan, pending.popleft()):
+                return
+        _put(q, stop, (_SENTINEL_END, None))
+    except BaseException as err:  # noqa: BLE001 - forwarded to the consumer
+        for _, _, futs in pending:
+            for f in futs:
+                f.cancel()
+        _put(q, stop, (_SENTINEL_ERR, err))
+
+
+class BatchIterator:
+    """Batches of a dataset with background prefetch, per-epoch shuffling, sharding and
+    exact resume (see the module docstring)."""
+
+    def __init__(self, dataset, batch_size: int, *, seed: int = 0, shuffle: bool = True, drop_last: bool = True,
+                 prefetch: int = 2, num_workers: int = 1, shard_index: int = 0, shard_count: int = 1,
+                 num_epochs: int | None = None):
+        if batch_size <= 0:
+            raise ValueError(f"batch_size must be positive, got {batch_size}")
+        if not 0 <= shard_index < shard_count:
+            raise ValueError(f"need 0 <= shard_index < shard_count, got {shard_index}, {shard_count}")
+        self.dataset = dataset
+        self.batch_size = int(batch_size)
+        self.seed, self.shuffle, self.drop_last = int(seed), bool(shuffle), bool(drop_last)
+        self.prefetch = max(1, int(prefetch))
+        self.num_workers = max(1, int(num_workers))
+        self.shard_index, self.shard_count = int(shard_index), int(shard_count)
+        self.num_epochs = num_epochs
+        n = len(dataset)
+        per_shard = n // self.shard_count if drop_last else -(-(n - self.shard_index) // self.shard_count)
+        self.steps_per_epoch = per_shard // self.batch_size if drop_last else -(-per_shard // self.batch_size)
+        if self.steps_per_epoch <= 0:
+            raise DataError(f"dataset of {n} samples gives no batch of {batch_size} "
+                            f"(shard {shard_index}/{shard_count}, drop_last={drop_last})")
+        self._plan = _Plan(n, self.batch_size, self.seed, self.shuffle, self.drop_last, self.shard_index,
+                           self.shard_count, self.steps_per_epoch, num_epochs)
+        self._epoch, self._position = 0, 0
+        self._thread = None
+        self._stop = None
+        self._queue = None
+        self._pool = None
+
+    # ---- schedule
+    def epoch_indices(self, epoch: int) -> np.ndarray:
+        """This shard's sample indices of ``epoch``, in order (whole batches if drop_last)."""
+        return self._plan.epoch_indices(epoch)
+
+    def epoch_batches(self, epoch: int = 0):
+        """Every batch of one epoch, produced synchronously in this thread (no prefetch)."""
+        for _, _, idx in self._plan.schedule(epoch, 0, one_epoch=True):
+            yield stack_samples([self.dataset.get(int(i), epoch) for i in idx])
+
+    # ---- state
+    def state(self) -> dict:
+        """{"epoch", "position"} of the next batch (json-able)."""
+        return {"epoch": int(self._epoch), "position": int(self._position)}
+
+    def restore(self, state: dict) -> None:
+        """Continue from a ``state()``: the next batch is the one that followed it."""
+        self.close()
+        epoch, position = int(state["epoch"]), int(state["position"])
+        if position < 0 or epoch < 0:
+            raise ValueError(f"bad iterator state {state}")
+        epoch += position // self.steps_per_epoch
+        position %= self.steps_per_epoch
+        self._epoch, self._position = epoch, position
+
+    # ---- threads
+    def _start(self):
+        self._stop = threading.Event()
+        self._queue = queue.Queue(maxsize=self.prefetch)
+        self._pool = cf.ThreadPoolExecutor(max_workers=self.num_workers, thread_name_prefix="prjax-data")
+        self._thread = threading.Thread(
+            target=_produce, args=(self._plan, self.dataset.get, self._pool, self._queue, self._stop,
+                                   self._epoch, self._position), name="prjax-batches", daemon=True)
+        self._thread.start()
+
+    def __iter__(self):
+        return self
+
+    def __next__(self) -> dict:
+        if self.num_epochs is not None and self._epoch >= self.num_epochs:
+            self.close()
+            raise StopIteration
+        if self._thread is None:
+            self._start()
+        tag, payload = self._queue.get()
+        if tag == _SENTINEL_END:
+            self.close()
+            raise StopIteration
+        if tag == _SENTINEL_ERR:
+            self.close()
+            raise payload
+        self._epoch, self._position = tag
+        return payload
+
+    def close(self) -> None:
+        """Stop the producer and the worker threads (idempotent)."""
+        if self._thread is None:
+            return
+        self._stop.set()
+        try:
+            while True:
+                self._queue.get_nowait()
+        except queue.Empty:
+            pass
+        self._thread.join(timeout=30)
+        self._pool.shutdown(wait=True, cancel_futures=True)
+        self._thread = None
+        self._pool = None
+        self._queue = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    def __del__(self):
+        try:
+            self.close()
+        except Exception:  # noqa: BLE001 - interpreter shutdown
+            pass

@@ -1,0 +1,118 @@
+"""Sparse depth inputs drawn from ground truth.
+
+``uniform_sparse`` is the NYU protocol (N = 500 random valid pixels, as
+sparse-to-dense / NLSPN / PR-Net).  ``lidar_sparse`` simulates a spinning
+64-beam scanner (Velodyne HDL-64E as in KITTI) mounted beside the camera and
+keeps, for every (beam, azimuth step) cell, the nearest ground-truth point whose
+ray from the LiDAR origin falls on that beam: curved scan lines like KITTI's
+``velodyne_raw`` (4-5 % valid pixels at 1216x352 with the defaults).
+
+Evaluation draws use ``eval_rng(index, seed)`` so that every evaluation (and
+every dataset instance) sees the same sparse input for a given frame.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+_EVAL_TAG = 0x5EA1  # separates evaluation streams from the training streams
+
+
+def eval_rng(index: int, seed: int = 0) -> np.random.Generator:
+    """The generator for evaluation draws of sample ``index``: depends only on (seed, index)."""
+    return np.random.default_rng(np.random.SeedSequence([int(seed), _EVAL_TAG, int(index)]))
+
+
+def uniform_sparse(gt: np.ndarray, num: int, rng: np.random.Generator) -> np.ndarray:
+    """``num`` distinct random valid (> 0) pixels of ``gt``, all of them when fewer are valid.
+
+    ``gt`` is (H, W) or (H, W, 1); the result has the same shape, 0 elsewhere.
+    """
+    flat = gt.reshape(-1)
+    valid = np.flatnonzero(flat > 0)
+    out = np.zeros_like(flat, dtype=np.float32)
+    if valid.size <= num:
+        keep = valid
+    else:
+        keep = valid[rng.choice(valid.size, size=int(num), replace=False)]
+    out[keep] = flat[keep]
+    return out.reshape(gt.shape)
+
+
+def hdl64e_elevations(beams: int = 64, top: float = 2.0, bottom: float = -24.9) -> np.ndarray:
+    """Beam elevations (degrees, descending) laid out like the HDL-64E: an upper block of
+    beams/2 lasers over the top 38.5 % of the range (~1/3 deg apart) and a lower block of
+    the rest (~1/2 deg apart)."""
+    n_up = beams // 2
+    n_lo = beams - n_up
+    split = top - 0.385 * (top - bottom)
+    up = np.linspace(top, split, n_up)
+    step_lo = (split - bottom) / max(n_lo, 1)
+    lo = np.linspace(split - step_lo, bottom, n_lo) if n_lo else np.zeros(0)
+    return np.concatenate([up, lo])
+
+
+def lidar_sparse(gt: np.ndarray, K: np.ndarray, rng: np.random.Generator, *, beams: int = 64,
+                 elevation_top: float = 2.0, elevation_bottom: float = -24.9,
+                 azimuth_resolution: float = 0.17, offset=(0.0, -0.08, -0.27),
+                 elevation_tolerance: float | None = None, beam_jitter: float = 0.02,
+                 dropout: float = 0.0) -> np.ndarray:
+    """A simulated spinning-LiDAR scan of ``gt`` (depth along the camera axis, metres).
+
+    The scanner sits at ``offset`` (x right, y down, z forward, metres) in camera
+    coordinates, its spin axis along the camera's y axis (KITTI: 8 cm above and
+    27 cm behind the colour camera).  For every valid pixel the 3-D point is
+    back-projected with ``K`` and its elevation / azimuth from the scanner origin
+    computed; pixels within ``elevation_tolerance`` degrees of a beam (default:
+    0.6 of a pixel's angular height) are candidates, and each (beam, azimuth
+    step of ``azimuth_resolution`` degrees) cell keeps its nearest point (z-buffer).
+    ``rng`` draws the azimuth phase, a per-beam elevation jitter (``beam_jitter``
+    degrees) and the optional random ``dropout`` of returns.
+
+    ``gt`` is (H, W) or (H, W, 1); the result has the same shape, 0 = no point.
+    """
+    shape = gt.shape
+    d = gt.reshape(shape[0], shape[1]).astype(np.float32)
+    h, w = d.shape
+    K = np.asarray(K, np.float64)
+    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+    valid = np.flatnonzero(d.reshape(-1) > 0)
+    out = np.zeros(h * w, np.float32)
+    if valid.size == 0:
+        return out.reshape(shape)
+    v, u = np.divmod(valid, w)
+    z = d.reshape(-1)[valid]
+    x = (u - cx) / fx * z - offset[0]
+    y = (v - cy) / fy * z - offset[1]
+    zz = z - offset[2]
+    horiz = np.sqrt(x * x + zz * zz)
+    elev = np.degrees(np.arctan2(-y, horiz))
+    azim = np.degrees(np.arctan2(x, zz))
+
+    el = hdl64e_elevations(beams, elevation_top, elevation_bottom)
+    el = el + rng.uniform(-beam_jitter, beam_jitter, size=el.size)
+    order = np.argsort(el)
+    el_sorted = el[order]
+    j = np.clip(np.searchsorted(el_sorted, elev), 1, el_sorted.size - 1)
+    lower, upper = el_sorted[j - 1], el_sorted[j]
+    nearest = np.where(elev - lower < upper - elev, j - 1, j)
+    dist = np.abs(elev - el_sorted[nearest])
+    if elevation_tolerance is None:
+        elevation_tolerance = 0.6 * np.degrees(np.arctan(1.0 / fy))
+    cand = dist <= elevation_tolerance
+    if dropout > 0:
+        cand &= rng.random(cand.size) >= dropout
+    if not np.any(cand):
+        return out.reshape(shape)
+    phase = rng.uniform(0.0, azimuth_resolution)
+    az_cell = np.floor((azim[cand] + 180.0 + phase) / azimuth_resolution).astype(np.int64)
+    n_az = int(np.ceil(360.0 / azimuth_resolution)) + 2
+    cell = nearest[cand].astype(np.int64) * n_az + az_cell
+    rng_m = np.sqrt(horiz[cand] ** 2 + y[cand] ** 2)
+    idx = valid[cand]
+    srt = np.lexsort((rng_m, cell))  # by cell, then nearest range first
+    cell_s = cell[srt]
+    first = np.ones(srt.size, bool)
+    first[1:] = cell_s[1:] != cell_s[:-1]
+    keep = idx[srt[first]]
+    out[keep] = d.reshape(-1)[keep]
+    return out.reshape(shape)
