@@ -139,7 +139,7 @@ def test_depth_png16_round_trip(tmp_path):
     with pytest.raises(DataError, match="not found"):
         read_depth_png(tmp_path / "missing.png")
     viz.save_png(tmp_path / "rgb.png", np.zeros((4, 4, 3), np.uint8))
-    with pytest.raises(ValueError, match="16-bit"):
+    with pytest.raises(DataError, match="one channel|16-bit"):
         read_depth_png(tmp_path / "rgb.png")
 
 

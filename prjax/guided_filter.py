@@ -1,0 +1,115 @@
+"""Box filter and channel-wise guided image filter (paper sec. 3.3, eq. 5; He et al. 2010).
+
+``box_filter`` is O(1) per pixel (separable cumulative sums) with exact
+normalisation at the borders: every output is the mean over the part of the
+``(2r+1) x (2r+1)`` window that lies inside the image. The border counts come
+from ``jnp.arange`` (a few H + W numbers), never from filtering a constant
+ones image -- XLA would constant-fold that (seconds of compile time at
+1216 x 352 x 64).
+"""
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+
+def _check(name, x):
+    if np.ndim(x) != 4:
+        raise ValueError(f"{name} must have rank 4 (B, H, W, C), got shape {np.shape(x)}")
+
+
+def _check_radius(radius):
+    if not isinstance(radius, (int, np.integer)) or isinstance(radius, bool) or radius < 0:
+        raise ValueError(f"radius must be a non-negative Python int, got {radius!r}")
+
+
+def _box_sum_axis(x, radius: int, axis: int):
+    """Sum over ``[i - r, i + r]`` clipped to ``[0, n-1]`` along ``axis`` (windowed cumsum)."""
+    n = x.shape[axis]
+    c = jnp.cumsum(x, axis=axis)
+    pad_shape = list(x.shape)
+    pad_shape[axis] = radius + 1
+    zeros = jnp.zeros(pad_shape, x.dtype)
+    last = jnp.take(c, jnp.array([n - 1]), axis=axis)
+    reps = [1] * x.ndim
+    reps[axis] = radius
+    tail = jnp.tile(last, reps)
+    # cp[j] = C(j - r - 1), with C(k) = 0 for k < 0 and C(k) = C(n-1) for k >= n
+    cp = jnp.concatenate([zeros, c, tail], axis=axis)
+    hi = [slice(None)] * x.ndim
+    lo = [slice(None)] * x.ndim
+    hi[axis] = slice(2 * radius + 1, 2 * radius + 1 + n)
+    lo[axis] = slice(0, n)
+    return cp[tuple(hi)] - cp[tuple(lo)]
+
+
+def _box_mean_axis(x, radius: int, axis: int):
+    n = x.shape[axis]
+    # centre each line first: keeps the running sums small (float32 cancellation)
+    m = jnp.mean(x, axis=axis, keepdims=True)
+    s = _box_sum_axis(x - m, radius, axis)
+    i = jnp.arange(n)
+    count = (jnp.minimum(i + radius, n - 1) - jnp.maximum(i - radius, 0) + 1).astype(x.dtype)
+    shape = [1] * x.ndim
+    shape[axis] = n
+    return s / count.reshape(shape) + m
+
+
+def box_filter(x, radius: int):
+    """Mean over the ``(2r+1)^2`` window clipped to the image, per channel; ``(B,H,W,C)``.
+
+    Used for the window means of eq. 5 (the paper's "average pooling layer",
+    with exact border normalisation). Computed in float32, returned in the
+    input's floating dtype.
+    """
+    _check("x", x)
+    _check_radius(radius)
+    return _box_filter(jnp.asarray(x), int(radius))
+
+
+@functools.partial(jax.jit, static_argnums=1)
+def _box_filter(x, radius):
+    out_dtype = x.dtype if jnp.issubdtype(x.dtype, jnp.floating) else jnp.float32
+    y = x.astype(jnp.float32)
+    if radius == 0:
+        return y.astype(out_dtype)
+    y = _box_mean_axis(y, radius, axis=1)
+    y = _box_mean_axis(y, radius, axis=2)
+    return y.astype(out_dtype)
+
+
+def guided_filter(guide, src, radius: int, eps: float):
+    """Channel-wise guided filter (eq. 5; He et al. 2010, Alg. 1), ``(B,H,W,C)``.
+
+    Channel ``p`` of ``src`` (the logits ``l_p``) is filtered with channel ``p``
+    of ``guide`` (``I_guide,p``):
+        a = cov(I, l) / (var(I) + eps),  b = mean(l) - a mean(I),
+        l_refined = mean(a) * I + mean(b),
+    all means over the clipped ``(2r+1)^2`` window. Differentiable in both
+    inputs; computed in float32, returned in ``src``'s floating dtype.
+    """
+    _check("guide", guide)
+    _check("src", src)
+    _check_radius(radius)
+    if np.shape(guide) != np.shape(src):
+        raise ValueError(f"guide {np.shape(guide)} and src {np.shape(src)} must have the same shape")
+    return _guided_filter(jnp.asarray(guide), jnp.asarray(src), int(radius), eps)
+
+
+@functools.partial(jax.jit, static_argnums=2)
+def _guided_filter(guide, src, radius, eps):
+    out_dtype = src.dtype if jnp.issubdtype(src.dtype, jnp.floating) else jnp.float32
+    i = jnp.asarray(guide, jnp.float32)
+    p = src.astype(jnp.float32)
+    box_filter = _box_filter
+    mean_i = box_filter(i, radius)
+    mean_p = box_filter(p, radius)
+    var_i = jnp.maximum(box_filter(i * i, radius) - mean_i * mean_i, 0.0)  # >= 0 despite rounding
+    cov_ip = box_filter(i * p, radius) - mean_i * mean_p
+    a = cov_ip / (var_i + eps)
+    b = mean_p - a * mean_i
+    q = box_filter(a, radius) * i + box_filter(b, radius)
+    return q.astype(out_dtype)

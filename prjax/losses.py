@@ -1,0 +1,128 @@
+"""Training losses (paper sec. 3.5).
+
+    L   = L_D + L_P + L_R / D
+    L_D = |D_gt - D_pred|                                          (L1 on depth)
+    L_P = lambda H(P_gt, l) + H(P_gt, l_refined)                   (cross-entropy, lambda = ce_weight)
+    L_R = c * |r_gt - r_pred|                                      (confidence-weighted L1 on the residual)
+
+``(P_gt, r_gt) = prjax.pr.encode(gt, planes)``. Every term is a mean over the
+pixels with valid ground truth (``gt > 0``); a batch without any valid pixel
+gives 0 for every term (finite, with finite zero gradients), not NaN.
+
+Confidence (eq. 7): ``c = max_p softmax(refined_logits)_p``, i.e. taken from
+the final probability volume (the one the depth and the model's
+``"confidence"`` output are computed from), recomputed here from
+``outputs["refined_logits"]``. It is wrapped in ``stop_gradient``: the paper
+uses ``c`` as a per-pixel *weight* and says nothing about differentiating it;
+letting gradients through would let the network lower ``L_R`` simply by
+becoming less confident (flattening the softmax), which works directly
+against ``L_P``. With ``stop_gradient``, ``L_R`` has no gradient wrt the
+logits. ``use_confidence=False`` gives the plain L1 residual loss (ablation).
+"""
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from prjax import pr
+
+
+def _valid(gt):
+    if np.ndim(gt) != 4 or np.shape(gt)[-1] != 1:
+        raise ValueError(f"gt must have shape (B, H, W, 1), got {np.shape(gt)}")
+    return jnp.asarray(gt, jnp.float32)
+
+
+def _masked_mean(x, valid, denom):
+    return jnp.sum(jnp.where(valid > 0, x, 0.0)) / denom
+
+
+def _check_same(name, x, shape):
+    if np.shape(x) != tuple(shape):
+        raise ValueError(f"outputs[{name!r}] must have shape {tuple(shape)}, got {np.shape(x)}")
+
+
+def _cross_entropy(logits, target):
+    """Per-pixel H(P_gt, l) = -log softmax(l)[target], (B,H,W,1); float32."""
+    logp = jax.nn.log_softmax(jnp.asarray(logits).astype(jnp.float32), axis=-1)
+    return -jnp.take_along_axis(logp, target, axis=-1)
+
+
+def pr_loss(outputs: dict, gt, planes, *, num_planes: int, ce_weight: float = 0.7,
+            use_confidence: bool = True):
+    """PR-Net loss ``L = L_D + ce_weight*CE(l) + CE(l_refined) + L_R / D`` (sec. 3.5).
+
+    ``outputs`` needs ``depth`` (B,H,W,1), ``logits`` and ``refined_logits``
+    (B,H,W,D; ``logits`` stands in when ``refined_logits`` is absent) and
+    ``residual`` (B,H,W,1). Returns ``(loss, terms)``; ``terms`` holds the
+    unweighted means ``depth_l1``, ``ce`` (initial logits), ``ce_refined``,
+    ``residual`` (L_R) and ``loss``.
+    """
+    gt = _valid(gt)
+    b, h, w, _ = gt.shape
+    pr._check_planes(planes, b)
+    if num_planes != np.shape(planes)[1]:
+        raise ValueError(f"num_planes={num_planes} but planes has D={np.shape(planes)[1]}")
+    logits = outputs["logits"]
+    refined = outputs.get("refined_logits", logits)
+    _check_same("depth", outputs["depth"], (b, h, w, 1))
+    _check_same("residual", outputs["residual"], (b, h, w, 1))
+    _check_same("logits", logits, (b, h, w, num_planes))
+    _check_same("refined_logits", refined, (b, h, w, num_planes))
+    return _pr_loss(jnp.asarray(outputs["depth"]), jnp.asarray(logits), jnp.asarray(refined),
+                    jnp.asarray(outputs["residual"]), gt, jnp.asarray(planes, jnp.float32),
+                    jnp.asarray(ce_weight, jnp.float32), int(num_planes), bool(use_confidence))
+
+
+@functools.partial(jax.jit, static_argnums=(7, 8))
+def _pr_loss(depth, logits, refined, r_pred, gt, planes, ce_weight, num_planes, use_confidence):
+    valid = (gt > 0).astype(jnp.float32)
+    denom = jnp.maximum(jnp.sum(valid), 1.0)
+    p_gt, r_gt = pr._encode(gt, planes)
+    depth = depth.astype(jnp.float32)
+    r_pred = r_pred.astype(jnp.float32)
+
+    depth_l1 = _masked_mean(jnp.abs(gt - depth), valid, denom)
+    ce = _masked_mean(_cross_entropy(logits, p_gt), valid, denom)
+    ce_refined = _masked_mean(_cross_entropy(refined, p_gt), valid, denom)
+    res_err = jnp.abs(r_gt - r_pred)
+    if use_confidence:
+        probs = jax.nn.softmax(jnp.asarray(refined).astype(jnp.float32), axis=-1)
+        conf = jax.lax.stop_gradient(jnp.max(probs, axis=-1, keepdims=True))
+        res_err = conf * res_err
+    residual = _masked_mean(res_err, valid, denom)
+
+    loss = depth_l1 + ce_weight * ce + ce_refined + residual / num_planes
+    terms = {"loss": loss, "depth_l1": depth_l1, "ce": ce, "ce_refined": ce_refined,
+             "residual": residual}
+    return loss, terms
+
+
+def regression_loss(outputs: dict, gt):
+    """Direct-regression baseline: masked L1 on depth, mean over valid gt. Returns ``(loss, terms)``."""
+    gt = _valid(gt)
+    _check_same("depth", outputs["depth"], gt.shape)
+    return _regression_loss(jnp.asarray(outputs["depth"]), gt)
+
+
+@jax.jit
+def _regression_loss(depth, gt):
+    valid = (gt > 0).astype(jnp.float32)
+    denom = jnp.maximum(jnp.sum(valid), 1.0)
+    l1 = _masked_mean(jnp.abs(gt - depth.astype(jnp.float32)), valid, denom)
+    return l1, {"loss": l1, "depth_l1": l1}
+
+
+def compute_loss(outputs: dict, gt, planes, loss_config, model_config):
+    """Dispatch on ``model_config.name``: ``"prnet"`` -> :func:`pr_loss`, ``"regression"`` -> :func:`regression_loss`."""
+    name = model_config.name
+    if name == "prnet":
+        return pr_loss(outputs, gt, planes, num_planes=int(model_config.num_planes),
+                       ce_weight=float(loss_config.ce_weight),
+                       use_confidence=bool(loss_config.use_confidence))
+    if name == "regression":
+        return regression_loss(outputs, gt)
+    raise ValueError(f"unknown model name {name!r}; expected 'prnet' or 'regression'")
