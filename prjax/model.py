@@ -1,0 +1,203 @@
+"""PR-Net (paper sec. 3.2-3.3) and the direct-regression baseline, Flax Linen, NHWC.
+
+Architecture (the same layer sizes as the PyTorch yardstick in ../shared/bench):
+
+    rgb (3)          -> conv3x3+BN+ReLU -> 48 ch  \
+    plane mask (D)   -> conv3x3+BN+ReLU ->  8 ch   > concat, 64 ch, full resolution
+    residual map (1) -> conv3x3+BN+ReLU ->  8 ch  /
+    ResNet-18 encoder: 7x7/2 stem (64) [f0, 1/2], 3x3/2 max-pool, BasicBlocks [2,2,2,2]
+                       64 [f1, 1/4], 128 [f2, 1/8], 256 [f3, 1/16], 512 [f4, 1/32]
+    decoder P: 5 x (deconv 3x3/2 + BN + ReLU), widths 256,128,64,64,64; block k's output
+               is summed with the encoder feature of the same size (f3, f2, f1, f0; none at
+               full resolution), then conv3x3 -> D plane logits
+    decoder R: the same blocks; block k's output is summed with decoder P's block-k output
+               (before P's encoder skip: late fusion as in the reference), conv3x3 -> 1,
+               r_pred = 0.5 tanh(.)  in [-0.5, 0.5]
+    guide:     conv3x3(3->32)+BN+ReLU, conv3x3(32->D)  on the RGB -> D-channel guide
+    refined_logits = guided_filter(guide, logits, gf_radius, gf_eps)   (channel-wise, eq. 5)
+    depth, probabilities, confidence, plane_index = depth.predict_depth(refined, r_pred, planes)
+
+Any input size: rgb is edge-padded and the plane mask / residual map zero-padded
+(bottom/right) to a multiple of 32, and every output is cropped back before the
+guided filter and the depth read-out, so the filter's windows are clipped to the
+real image and padding adds no fake measurement.
+
+Precision: ``dtype`` is the compute dtype of every conv/BN (params always float32);
+the heads are cast to float32 and the guided filter, softmax and depth run in float32.
+"""
+from __future__ import annotations
+
+from typing import Any
+
+import flax.linen as nn
+import jax.numpy as jnp
+
+from prjax import depth as depth_lib
+from prjax import guided_filter as gf_lib
+from prjax import pr
+from prjax.layers import ConvBNReLU, DeconvBNReLU, ResNet18Encoder, conv_init
+
+OUTPUT_KEYS = ("depth", "logits", "refined_logits", "probabilities", "confidence", "plane_index", "residual")
+
+STRIDE = 32                                   # total down-sampling of the encoder
+DECODER_WIDTHS = (256, 128, 64, 64, 64)       # 1/16, 1/8, 1/4, 1/2, 1
+
+_DTYPES = {"float32": jnp.float32, "bfloat16": jnp.bfloat16, "float16": jnp.float16}
+
+
+def _check_inputs(rgb, sparse, planes=None, num_planes=None):
+    if rgb.ndim != 4 or rgb.shape[-1] != 3:
+        raise ValueError(f"rgb must be (B,H,W,3), got {rgb.shape}")
+    if sparse.shape != rgb.shape[:3] + (1,):
+        raise ValueError(f"sparse must be (B,H,W,1) = {rgb.shape[:3] + (1,)}, got {sparse.shape}")
+    if planes is not None:
+        if planes.ndim != 2 or planes.shape[0] != rgb.shape[0]:
+            raise ValueError(f"planes must be (B,D) with B = {rgb.shape[0]}, got {planes.shape}")
+        if num_planes is not None and planes.shape[1] != num_planes:
+            raise ValueError(f"planes has D = {planes.shape[1]} but the model has num_planes = {num_planes}")
+
+
+def _pad_amount(n: int) -> int:
+    return -n % STRIDE
+
+
+def _pad(x, ph: int, pw: int, mode: str):
+    if ph == 0 and pw == 0:
+        return x
+    return jnp.pad(x, ((0, 0), (0, ph), (0, pw), (0, 0)), mode=mode)
+
+
+def _conv(features: int, dtype, name: str, kernel: int = 3, use_bias: bool = True):
+    p = kernel // 2
+    return nn.Conv(features, (kernel, kernel), padding=((p, p), (p, p)), use_bias=use_bias, dtype=dtype,
+                   param_dtype=jnp.float32, kernel_init=conv_init, name=name)
+
+
+def prepare_inputs(rgb, sparse, planes):
+    """Network inputs padded (bottom/right) to a multiple of 32: (rgb, plane mask, residual map).
+
+    The PR inputs are computed from the *unpadded* sparse depth and then zero-padded,
+    so the padding carries no measurement; rgb is edge-padded (no artificial edge
+    at the border for the first convolutions). All float32.
+    """
+    _check_inputs(rgb, sparse, planes)
+    h, w = rgb.shape[1:3]
+    ph, pw = _pad_amount(h), _pad_amount(w)
+    plane_mask, residual_map = pr.sparse_to_inputs(sparse.astype(jnp.float32), planes.astype(jnp.float32))
+    return (_pad(rgb.astype(jnp.float32), ph, pw, "edge"),
+            _pad(plane_mask.astype(jnp.float32), ph, pw, "constant"),
+            _pad(residual_map.astype(jnp.float32), ph, pw, "constant"))
+
+
+class Decoder(nn.Module):
+    """Deconv blocks 1/32 -> 1; ``adds[k]`` (or None) is summed onto block k's output.
+
+    Returns the list of the block outputs *before* the additions (for late fusion)
+    and the final feature map *after* them.
+    """
+    widths: tuple = DECODER_WIDTHS
+    dtype: Any = jnp.float32
+
+    @nn.compact
+    def __call__(self, x, adds, train: bool):
+        raw = []
+        for k, w in enumerate(self.widths):
+            x = DeconvBNReLU(w, dtype=self.dtype, name=f"block{k}")(x, train)
+            raw.append(x)
+            if adds[k] is not None:
+                x = x + adds[k]
+        return raw, x
+
+
+class PRNet(nn.Module):
+    """PR-Net: plane classification (decoder P) + residual regression (decoder R)."""
+    num_planes: int
+    use_guided_filter: bool = True
+    gf_radius: int = 4
+    gf_eps: float = 1e-2
+    dtype: Any = jnp.float32
+
+    @nn.compact
+    def __call__(self, rgb, sparse, planes, train: bool):
+        _check_inputs(rgb, sparse, planes, self.num_planes)
+        b, h, w, _ = rgb.shape
+        planes = planes.astype(jnp.float32)
+        rgb_p, mask_p, res_p = prepare_inputs(rgb, sparse, planes)
+        x = jnp.concatenate([
+            ConvBNReLU(48, dtype=self.dtype, name="rgb_in")(rgb_p, train),
+            ConvBNReLU(8, dtype=self.dtype, name="plane_in")(mask_p, train),
+            ConvBNReLU(8, dtype=self.dtype, name="residual_in")(res_p, train),
+        ], axis=-1)
+        f0, f1, f2, f3, f4 = ResNet18Encoder(dtype=self.dtype, name="encoder")(x, train)
+
+        raw_p, feat_p = Decoder(dtype=self.dtype, name="decoder_p")(f4, (f3, f2, f1, f0, None), train)
+        _, feat_r = Decoder(dtype=self.dtype, name="decoder_r")(f4, tuple(raw_p), train)
+
+        logits = _conv(self.num_planes, self.dtype, "head_p")(feat_p).astype(jnp.float32)[:, :h, :w]
+        r_pred = 0.5 * jnp.tanh(_conv(1, self.dtype, "head_r")(feat_r).astype(jnp.float32)[:, :h, :w])
+
+        if self.use_guided_filter:
+            g = ConvBNReLU(32, dtype=self.dtype, name="guide_conv1")(rgb.astype(jnp.float32), train)
+            guide = _conv(self.num_planes, self.dtype, "guide_conv2")(g).astype(jnp.float32)
+            refined = gf_lib.guided_filter(guide, logits, self.gf_radius, self.gf_eps)
+        else:
+            refined = logits
+
+        d = depth_lib.predict_depth(refined, r_pred, planes)
+        return {
+            "depth": d["depth"],
+            "logits": logits,
+            "refined_logits": refined,
+            "probabilities": d["probabilities"],
+            "confidence": d["confidence"],
+            "plane_index": d["plane_index"],
+            "residual": r_pred,
+        }
+
+
+class RegressionNet(nn.Module):
+    """Direct-regression baseline: same input convs and encoder, one decoder, depth = softplus(conv).
+
+    Inputs: rgb -> 48 ch, the sparse depth itself (metres, 0 = none) -> 16 ch (no
+    plane mask / residual map: the 48/16 split of Ma et al. keeps the encoder's 64
+    input channels). The decoder is decoder P's structure (encoder summation skips);
+    softplus keeps the depth positive without the dead gradient of a ReLU at init.
+    ``planes`` is accepted for the common call signature and ignored.
+    """
+    dtype: Any = jnp.float32
+
+    @nn.compact
+    def __call__(self, rgb, sparse, planes=None, train: bool = False):
+        _check_inputs(rgb, sparse)
+        b, h, w, _ = rgb.shape
+        ph, pw = _pad_amount(h), _pad_amount(w)
+        x = jnp.concatenate([
+            ConvBNReLU(48, dtype=self.dtype, name="rgb_in")(_pad(rgb.astype(jnp.float32), ph, pw, "edge"), train),
+            ConvBNReLU(16, dtype=self.dtype, name="depth_in")(
+                _pad(sparse.astype(jnp.float32), ph, pw, "constant"), train),
+        ], axis=-1)
+        f0, f1, f2, f3, f4 = ResNet18Encoder(dtype=self.dtype, name="encoder")(x, train)
+        _, feat = Decoder(dtype=self.dtype, name="decoder")(f4, (f3, f2, f1, f0, None), train)
+        out = _conv(1, self.dtype, "head")(feat).astype(jnp.float32)[:, :h, :w]
+        return {"depth": nn.softplus(out)}
+
+
+def parse_dtype(name) -> Any:
+    if not isinstance(name, str):
+        return name
+    try:
+        return _DTYPES[name]
+    except KeyError:
+        raise ValueError(f"model.dtype must be one of {sorted(_DTYPES)}, got {name!r}") from None
+
+
+def build_model(model_config) -> nn.Module:
+    """The network described by ``config.model`` (name, num_planes, guided_filter, gf_radius, gf_eps, dtype)."""
+    name = model_config.name
+    dtype = parse_dtype(model_config.get("dtype", "float32"))
+    if name == "prnet":
+        return PRNet(num_planes=int(model_config.num_planes), use_guided_filter=bool(model_config.guided_filter),
+                     gf_radius=int(model_config.gf_radius), gf_eps=float(model_config.gf_eps), dtype=dtype)
+    if name == "regression":
+        return RegressionNet(dtype=dtype)
+    raise ValueError(f"model.name must be 'prnet' or 'regression', got {name!r}")
