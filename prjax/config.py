@@ -72,6 +72,7 @@ def base_config() -> ml_collections.ConfigDict:
     c.eval_every_epochs = 1
     c.num_val_pictures = 4
     c.progress_bar = True
+    c.eval_max_depth = 0.0            # cap gt depth in validation metrics (m); 0 = no cap
 
     # --- multi-process (jax.distributed) ---
     c.distributed = ml_collections.ConfigDict()

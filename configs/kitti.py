@@ -1,0 +1,37 @@
+"""PR-Net on the KITTI Depth Completion benchmark, the paper's settings (sec. 4.1).
+
+1216x256 bottom crops, the given LiDAR projection as sparse input, D=64 planes
+with the UR setup, depth range up to ~90 m, guided filter and confidence on.
+Adam lr 1e-3, betas (0.9, 0.999), weight decay 1e-6, lr x0.2 every 5 epochs,
+20 epochs, batch 8 (split over all devices); validation on the official
+1000-frame selected validation set.
+
+    python train.py --config configs/kitti.py --config.data.path /data/kitti
+"""
+from prjax.config import base_config
+
+
+def get_config():
+    c = base_config()
+    c.data.dataset = "kitti"
+    c.data.path = ""                  # required: --config.data.path=/path/to/kitti
+    c.data.height = 256
+    c.data.width = 1216
+    c.data.sparse = "given"
+    c.data.val_size = 0               # all 1000 selected validation frames
+    c.data.num_workers = 4
+    c.model.num_planes = 64
+    c.model.plane_setup = "UR"
+    c.model.min_depth = 0.1
+    c.model.max_depth = 90.0
+    c.optim.lr = 1e-3
+    c.optim.b1 = 0.9
+    c.optim.b2 = 0.999
+    c.optim.weight_decay = 1e-6
+    c.optim.decay_factor = 0.2
+    c.optim.decay_every_epochs = 5
+    c.num_epochs = 20
+    c.batch_size = 8
+    c.log_every_steps = 50
+    c.checkpoint_every_steps = 2000
+    return c

@@ -1,0 +1,449 @@
+"""Training loop: end to end on tiny synthetic data, schedule, exact resume, checkpoint
+fallback, NaN guard, config validation, and 2-device data parallelism (subprocess).
+
+The end-to-end tests share one compiled network (``prjax.train.build_task`` caches
+the compiled steps per config), trained once by the session fixture ``base_run``.
+"""
+import json
+import math
+import os
+import pathlib
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+
+import jax
+
+from prjax import checkpoint as ckpt_lib
+from prjax import train as train_lib
+from prjax.config import base_config
+
+REPO = pathlib.Path(__file__).resolve().parents[1]
+
+
+def load_config(name: str):
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(f"cfg_{name}", REPO / "configs" / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod.get_config()
+
+
+def small_config(**overrides):
+    """synthetic_tiny shrunk for tests: 32x48 frames, 8 steps/epoch, 8 epochs = 64 steps."""
+    c = load_config("synthetic_tiny")
+    c.data.height, c.data.width = 32, 48
+    c.data.num_sparse = 40
+    c.data.train_size = 32
+    c.data.val_size = 8
+    c.batch_size = 4
+    c.num_epochs = 8
+    c.optim.decay_every_epochs = 4
+    c.log_every_steps = 1
+    c.checkpoint_every_steps = 4
+    c.keep_checkpoints = 3
+    c.eval_every_epochs = 4
+    c.num_val_pictures = 2
+    c.progress_bar = False
+    c.data.prefetch = 2
+    for k, v in overrides.items():
+        node = c
+        *path, last = k.split(".")
+        for p in path:
+            node = node[p]
+        node[last] = v
+    return c
+
+
+def losses_by_step(workdir) -> dict:
+    return {r["step"]: r["loss"] for r in train_lib.read_jsonl(pathlib.Path(workdir) / "train.jsonl")}
+
+
+# ---------------------------------------------------------------------------- fixtures
+@pytest.fixture(scope="session")
+def base_run(tmp_path_factory):
+    """The uninterrupted reference run (64 steps); compiles the network once for the session."""
+    workdir = tmp_path_factory.mktemp("base")
+    before = dict(train_lib.TRACE_COUNTS)
+    summary = train_lib.train_and_evaluate(small_config(), str(workdir))
+    traces = {k: train_lib.TRACE_COUNTS[k] - before.get(k, 0) for k in ("train_step", "eval_step")}
+    return workdir, summary, traces
+
+
+# ------------------------------------------------------------------------- end to end
+@pytest.mark.slow
+def test_trains_end_to_end(base_run):
+    workdir, summary, traces = base_run
+    assert summary["step"] == summary["total_steps"] == 64
+    # compiled once: one trace of the train step, one of the eval step (no retracing)
+    assert traces == {"train_step": 1, "eval_step": 1}
+
+    train = train_lib.read_jsonl(workdir / "train.jsonl")
+    assert [r["step"] for r in train] == list(range(1, 65))
+    for key in ("loss", "depth_l1", "ce", "ce_refined", "residual", "lr", "step_time", "grad_norm"):
+        assert all(math.isfinite(r[key]) for r in train), key
+    first = np.mean([r["loss"] for r in train[:8]])
+    last = np.mean([r["loss"] for r in train[-8:]])
+    assert last < 0.8 * first, (first, last)
+
+    val = train_lib.read_jsonl(workdir / "val.jsonl")
+    assert [r["epoch"] for r in val] == [4, 8]
+    end = val[-1]
+    for key in ("rmse", "mae", "rel", "delta1", "delta2", "delta3", "irmse", "imae",
+                "plane_expectation/rmse", "argmax_decode/rmse", "mean_sparse/rmse"):
+        assert math.isfinite(end[key]), key
+    assert end["rmse"] < end["baseline_mean_sparse_rmse"], end
+    assert summary["best_rmse"] == pytest.approx(min(r["rmse"] for r in val))
+
+    # artefacts
+    assert json.loads((workdir / "config.json").read_text())["model"]["num_planes"] == 8
+    for png in ("plots/train.png", "plots/val.png"):
+        assert (workdir / png).stat().st_size > 1000, png
+    assert sorted(p.name for p in (workdir / "samples").glob("*.png")) == [
+        "val_step0000032.png", "val_step0000064.png"]
+    # last k=3 checkpoints (every 4 steps + epoch ends) and the best one
+    steps = sorted(int(p.name) for p in (workdir / "checkpoints").iterdir() if p.name.isdigit())
+    assert steps == [56, 60, 64]
+    best = [int(p.name) for p in (workdir / "best").iterdir() if p.name.isdigit()]
+    best_step = min(val, key=lambda r: r["rmse"])["step"]
+    assert best == [best_step]
+
+
+@pytest.mark.slow
+def test_plots_only_command(base_run, tmp_path):
+    workdir, _, _ = base_run
+    (workdir / "plots" / "train.png").unlink()
+    r = subprocess.run([sys.executable, str(REPO / "train.py"), "--workdir", str(workdir), "--plots_only"],
+                       capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert (workdir / "plots" / "train.png").is_file()
+
+
+KILLED_RUN = textwrap.dedent(r"""
+    import sys
+    import jax
+    jax.config.update("jax_compilation_cache_dir", sys.argv[2])
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    sys.path.insert(0, sys.argv[3])
+    from test_train import small_config
+    from prjax import train
+    train.train_and_evaluate(small_config(max_steps=16), sys.argv[1])
+""")
+
+
+@pytest.mark.slow
+def test_sigkill_exact_resume_and_checkpoint_fallback(base_run, tmp_path):
+    """A run SIGKILLed after its step-8 checkpoint resumes (from 8 or later) to step 16 with
+    the same losses as the uninterrupted run; then a corrupt latest checkpoint (16) falls
+    back to 12 with a warning and re-trains 13..16 exactly."""
+    import signal
+    import time
+
+    base_dir, _, _ = base_run
+    reference = losses_by_step(base_dir)
+    workdir = tmp_path / "run"
+    cache = jax.config.jax_compilation_cache_dir or str(REPO / ".jax_cache")
+    with open(tmp_path / "killed.log", "w") as out:
+        proc = subprocess.Popen([sys.executable, "-c", KILLED_RUN, str(workdir), cache, str(REPO / "tests")],
+                                stdout=out, stderr=subprocess.STDOUT)
+        try:
+            deadline = time.time() + 400
+            while not (workdir / "checkpoints" / "8").is_dir():   # appears when committed (atomic rename)
+                assert proc.poll() is None, (tmp_path / "killed.log").read_text()[-3000:]
+                assert time.time() < deadline, "no checkpoint 8"
+                time.sleep(0.05)
+            os.kill(proc.pid, signal.SIGKILL)
+        finally:
+            proc.wait(timeout=60)
+    assert proc.returncode == -signal.SIGKILL
+    done = [int(p.name) for p in (workdir / "checkpoints").iterdir() if p.name.isdigit()]
+    assert 8 <= max(done) < 16
+
+    s2 = train_lib.train_and_evaluate(small_config(max_steps=16), str(workdir))
+    assert s2["resumed_from"] == max(done) and s2["step"] == 16
+    assert s2["train_traces"] == 0            # the compiled step is shared, never retraced
+    got = losses_by_step(workdir)
+    assert sorted(got) == list(range(1, 17))
+    for step in range(1, 17):
+        assert got[step] == pytest.approx(reference[step], rel=1e-6, abs=1e-6), step
+
+    # corrupt every file of the latest checkpoint (16): resume must fall back to 12
+    latest = workdir / "checkpoints" / "16"
+    assert latest.is_dir()
+    for p in latest.rglob("*"):
+        if p.is_file():
+            p.write_bytes(b"\0garbage")
+    with pytest.warns(ckpt_lib.CheckpointWarning, match="checkpoints/16"):
+        s3 = train_lib.train_and_evaluate(small_config(max_steps=16), str(workdir))
+    assert s3["resumed_from"] == 12 and s3["step"] == 16
+    assert (workdir / "corrupt_checkpoints" / "checkpoints_16").is_dir()   # kept aside, not deleted
+    assert (workdir / "checkpoints" / "16" / "state").is_dir()              # re-saved, readable
+    got = losses_by_step(workdir)
+    assert sorted(got) == list(range(1, 17))  # records after step 12 were replaced, not duplicated
+    for step in range(13, 17):
+        assert got[step] == pytest.approx(reference[step], rel=1e-6, abs=1e-6), step
+
+
+def test_partial_checkpoint_is_ignored(tmp_path):
+    """A save cut by SIGKILL leaves only an orbax temporary directory: it is not a checkpoint,
+    the previous one is restored and the temporary one is cleaned up."""
+    state = {"step": np.asarray(4), "params": {"w": np.arange(6, dtype=np.float32).reshape(2, 3)}}
+    c = ckpt_lib.Checkpoints(tmp_path, keep=3)
+    try:
+        c.save(4, state, {"train_iterator": {"epoch": 0, "position": 4}})
+    finally:
+        c.close()
+    tmp = tmp_path / "checkpoints" / "8.orbax-checkpoint-tmp-1234"
+    (tmp / "state").mkdir(parents=True)
+    (tmp / "state" / "junk").write_bytes(b"partial")
+    c = ckpt_lib.Checkpoints(tmp_path, keep=3)
+    try:
+        assert c.latest_step() == 4
+        step, restored, data = c.restore(state)
+        assert step == 4 and data["train_iterator"]["position"] == 4
+        np.testing.assert_array_equal(restored["params"]["w"], state["params"]["w"])
+    finally:
+        c.close()
+    assert not tmp.exists()
+
+
+@pytest.mark.slow
+def test_refuses_incompatible_model(base_run, monkeypatch):
+    workdir, _, _ = base_run
+    monkeypatch.setattr(train_lib, "build_task", lambda *a, **k: pytest.fail("compiled before the check"))
+    with pytest.raises(ckpt_lib.IncompatibleCheckpointError, match="model.num_planes"):
+        train_lib.train_and_evaluate(small_config(**{"model.num_planes": 16}), str(workdir))
+
+
+@pytest.mark.slow
+def test_nan_guard_stops_and_keeps_last_good_checkpoint(base_run, tmp_path, monkeypatch):
+    """An inf in the 3rd batch's RGB makes the loss NaN at step 3: the run stops naming the
+    step, and the checkpoint of step 2 stays the latest (the bad state is never saved)."""
+    from prjax.data import pipeline
+
+    cfg = small_config(checkpoint_every_steps=2, max_steps=6)
+    ref_iter = pipeline.BatchIterator(pipeline.make_dataset(cfg.data, "train", cfg.seed), cfg.batch_size,
+                                      seed=cfg.seed, shuffle=True, drop_last=True)
+    bad = {int(i) for i in ref_iter.epoch_indices(0)[8:12]}    # the samples of step 3
+    real_make = pipeline.make_dataset
+
+    class Poisoned:
+        def __init__(self, ds):
+            self.ds = ds
+
+        def __len__(self):
+            return len(self.ds)
+
+        def get(self, index, epoch=0):
+            s = self.ds.get(index, epoch)
+            if epoch == 0 and index in bad:
+                s = dict(s, rgb=np.full_like(s["rgb"], np.inf))
+            return s
+
+    def make(data_config, split, seed):
+        ds = real_make(data_config, split, seed)
+        return Poisoned(ds) if split == "train" else ds
+
+    monkeypatch.setattr(pipeline, "make_dataset", make)
+    workdir = tmp_path / "run"
+    with pytest.raises(train_lib.NonFiniteLossError, match=r"at step 3 .*last good checkpoint is step 2"):
+        train_lib.train_and_evaluate(cfg, str(workdir))
+    steps = sorted(int(p.name) for p in (workdir / "checkpoints").iterdir() if p.name.isdigit())
+    assert steps == [2]
+    assert max(losses_by_step(workdir)) == 2
+
+
+# ------------------------------------------------------------------------- schedule
+def test_schedule_matches_paper():
+    """lr 1e-3, x0.2 every 5 epochs, 20 epochs: 1e-3, 2e-4, 4e-5, 8e-6 (boundaries by hand)."""
+    c = load_config("nyu")
+    spe = 1500                                   # ~48K NYU frames / batch 32
+    sched = train_lib.make_schedule(c.optim, spe, c.num_epochs)
+    expected = {0: 1e-3, 5 * spe - 1: 1e-3, 5 * spe: 2e-4, 7 * spe: 2e-4, 10 * spe - 1: 2e-4,
+                10 * spe: 4e-5, 15 * spe - 1: 4e-5, 15 * spe: 8e-6, 20 * spe - 1: 8e-6}
+    for step, lr in expected.items():
+        assert float(sched(step)) == pytest.approx(lr, rel=1e-6), step
+
+
+def test_optimizer_is_torch_adam_with_l2():
+    """weight decay is added to the gradient before Adam (torch.optim.Adam), not decoupled."""
+    import jax.numpy as jnp
+
+    c = base_config()
+    c.optim.weight_decay = 0.1                   # large, to be visible
+    sched = train_lib.make_schedule(c.optim, 10, 20)
+    tx = train_lib.make_optimizer(c.optim, sched)
+    p = jnp.array([1.0, -2.0])
+    opt = tx.init(p)
+    lr, b1, b2, eps, wd = 1e-3, 0.9, 0.999, 1e-8, 0.1
+    m = v = np.zeros(2)
+    pn = np.array([1.0, -2.0])
+    for t in range(1, 4):
+        g = np.array([0.5, 0.25]) * t
+        upd, opt = tx.update(jnp.asarray(g), opt, p)
+        p = p + upd
+        gg = g + wd * pn
+        m = b1 * m + (1 - b1) * gg
+        v = b2 * v + (1 - b2) * gg ** 2
+        pn = pn - lr * (m / (1 - b1 ** t)) / (np.sqrt(v / (1 - b2 ** t)) + eps)
+    np.testing.assert_allclose(np.asarray(p), pn, rtol=1e-6)
+
+
+# ---------------------------------------------------------------------- validation
+def test_validate_config_accepts_shipped_configs(tmp_path):
+    for name in ("synthetic_tiny", "synthetic", "synthetic_outdoor"):
+        train_lib.validate_config(load_config(name))
+    for name in ("nyu", "kitti"):
+        c = load_config(name)
+        c.data.path = str(tmp_path)
+        train_lib.validate_config(c)
+
+
+@pytest.mark.parametrize("field,value,match", [
+    ("model.plane_setup", "XX", "unknown plane setup"),
+    ("model.name", "unet", "unknown model"),
+    ("model.num_planes", 1, "num_planes"),
+    ("model.max_depth", 0.05, "min_depth < max_depth"),
+    ("data.dataset", "imagenet", "unknown dataset"),
+    ("parallel", "dp", "parallel"),
+    ("batch_size", 0, "batch_size"),
+    ("optim.lr", -1.0, "optim.lr"),
+])
+def test_validate_config_errors(field, value, match):
+    c = small_config(**{field: value})
+    with pytest.raises(ValueError, match=match):
+        train_lib.validate_config(c)
+
+
+def test_validate_config_batch_split_and_paths(tmp_path):
+    c = small_config(batch_size=3)
+    with pytest.raises(ValueError, match="cannot be split evenly over 2 device"):
+        train_lib.validate_config(c, num_devices=2)
+    train_lib.validate_config(small_config(batch_size=4), num_devices=2)
+    c = load_config("nyu")                       # no data.path
+    with pytest.raises(ValueError, match="data.path is empty"):
+        train_lib.validate_config(c)
+    c.data.path = str(tmp_path / "missing")
+    with pytest.raises(ValueError, match="no such directory"):
+        train_lib.validate_config(c)
+
+
+def test_unknown_config_field_is_an_error():
+    c = small_config()
+    with pytest.raises(AttributeError):
+        c.optim.learning_rate = 1.0              # locked ConfigDict
+    r = subprocess.run([sys.executable, str(REPO / "train.py"), "--config.optim.learning_rate=1",
+                        "--workdir", "/nonexistent/never"], capture_output=True, text=True, timeout=300)
+    assert r.returncode != 0 and "learning_rate" in r.stderr
+
+
+def test_config_error_is_reported_before_compiling(tmp_path, monkeypatch):
+    monkeypatch.setattr(train_lib, "build_task", lambda *a, **k: pytest.fail("compiled"))
+    with pytest.raises(ValueError, match="plane setup"):
+        train_lib.train_and_evaluate(small_config(**{"model.plane_setup": "ZZ"}), str(tmp_path / "w"))
+    assert not (tmp_path / "w" / "checkpoints").exists()
+
+
+# ------------------------------------------------------------------- data parallel
+TWO_DEVICE_SCRIPT = textwrap.dedent(r'''
+    import os, sys
+    os.environ["XLA_FLAGS"] = "--xla_force_host_platform_device_count=2"
+    import jax, jax.numpy as jnp, numpy as np
+    import flax.linen as nn
+    jax.config.update("jax_compilation_cache_dir", sys.argv[1])
+    assert jax.device_count() == 2, jax.devices()
+    from prjax import train, pr, depth, model as model_lib
+    from prjax.data import pipeline
+    sys.path.insert(0, sys.argv[2])
+    from test_train import small_config
+
+    class SmallNet(nn.Module):
+        """PR-Net's interface and outputs with a 2-conv body and BatchNorm (compiles in seconds)."""
+        num_planes: int
+
+        @nn.compact
+        def __call__(self, rgb, sparse, planes, train):
+            mask, res = pr.sparse_to_inputs(sparse, planes)
+            x = jnp.concatenate([rgb, mask, res], -1)
+            x = nn.relu(nn.BatchNorm(use_running_average=not train, momentum=0.9)(nn.Conv(8, (3, 3), use_bias=False)(x)))
+            logits = nn.Conv(self.num_planes, (3, 3))(x)
+            r = 0.5 * jnp.tanh(nn.Conv(1, (3, 3))(x))
+            d = depth.predict_depth(logits, r, planes)
+            return dict(d, logits=logits, refined_logits=logits, residual=r)
+
+    model_lib.build_model = lambda mc: SmallNet(int(mc.num_planes))
+    cfg = small_config(**{"data.height": 32, "data.width": 32})
+    ds = pipeline.make_dataset(cfg.data, "train", 0)
+    batch = pipeline.stack_samples([ds.get(i) for i in range(4)])
+    batch = {k: batch[k] for k in ("rgb", "sparse", "gt")}
+
+    # 1-device reference: the plain jit'd step on the whole batch
+    cfg.parallel = "sharding"
+    ref_task = train.Task(cfg, 8)
+    state0 = ref_task.init_state(jax.random.PRNGKey(0))
+    dev0 = jax.devices()[0]
+    one = jax.jit(lambda s, b: train.train_step(s, b, model_config=cfg.model, loss_config=cfg.loss,
+                                               schedule=ref_task.schedule))
+    put = lambda t: jax.device_put(t, dev0)
+    ref_state, ref_m = one(put(state0), put(batch))
+    ref = jax.device_get(ref_state)
+
+    def close(a, b, name, tol=2e-5):
+        for (path, x), y in zip(jax.tree_util.tree_leaves_with_path(a), jax.tree.leaves(b)):
+            np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=tol, atol=tol,
+                                       err_msg=name + jax.tree_util.keystr(path))
+
+    # sharding: batch split over a 2-device mesh, global BatchNorm statistics -> equal to 1 device
+    sh = train.Task(cfg, 8)
+    s_state, s_m = sh.p_train_step(sh.place_state(state0), sh.place_batch(batch))
+    s_host = sh.host_state(s_state)
+    close(s_host.params, ref.params, "sharding params")
+    close(s_host.batch_stats, ref.batch_stats, "sharding batch_stats")
+    close(s_host.opt_state, ref.opt_state, "sharding opt_state")
+    np.testing.assert_allclose(sh.fetch_metrics(s_m)["loss"], float(ref_m["loss"]), rtol=1e-5)
+    assert int(s_host.step) == 1
+
+    # pmap: per-device BatchNorm -> equals averaging the per-half gradients and BN statistics
+    cfg.parallel = "pmap"
+    pm = train.Task(cfg, 8)
+    p_state, p_m = pm.p_train_step(pm.place_state(state0), pm.place_batch(batch))
+    p_host = pm.host_state(p_state)
+    lg = jax.jit(lambda s, b: train.loss_and_grads(s, b, model_config=cfg.model, loss_config=cfg.loss))
+    halves = [lg(put(state0), put({k: v[i * 2:(i + 1) * 2] for k, v in batch.items()})) for i in range(2)]
+    mean = lambda *xs: jax.tree.map(lambda *a: sum(a) / len(a), *xs)
+    grads = mean(halves[0][3], halves[1][3])
+    bstats = mean(halves[0][2], halves[1][2])
+    emu = jax.device_get(put(state0).apply_gradients(grads=grads, batch_stats=bstats))
+    close(p_host.params, emu.params, "pmap params")
+    close(p_host.batch_stats, emu.batch_stats, "pmap batch_stats")
+    close(p_host.opt_state, emu.opt_state, "pmap opt_state")
+    np.testing.assert_allclose(pm.fetch_metrics(p_m)["loss"], float((halves[0][0] + halves[1][0]) / 2), rtol=1e-5)
+    # ... and is *not* the global-batch step: per-device BN statistics give other gradients
+    mu = lambda st: np.concatenate([np.ravel(x) for x in jax.tree.leaves(st.opt_state[1].mu)])
+    rel = np.max(np.abs(mu(p_host) - mu(ref))) / np.max(np.abs(mu(ref)))
+    print("pmap vs global-batch relative gradient difference", rel)
+    assert rel > 1e-3, rel
+    # replicas stay identical
+    for x in jax.tree.leaves(p_state.params):
+        np.testing.assert_array_equal(np.asarray(x[0]), np.asarray(x[1]))
+    # a second step does not retrace either mode
+    n = dict(train.TRACE_COUNTS)
+    pm.p_train_step(p_state, pm.place_batch(batch))
+    sh.p_train_step(s_state, sh.place_batch(batch))
+    assert dict(train.TRACE_COUNTS) == n, (n, train.TRACE_COUNTS)
+    print("TWO-DEVICE OK")
+''')
+
+
+def test_two_devices_match_one_device(tmp_path):
+    script = tmp_path / "two_devices.py"
+    script.write_text(TWO_DEVICE_SCRIPT)
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
+    cache = os.environ.get("PRJAX_JAX_CACHE", str(REPO / ".jax_cache"))
+    r = subprocess.run([sys.executable, str(script), cache, str(REPO / "tests")], env=env,
+                       capture_output=True, text=True, timeout=600, cwd=REPO)
+    assert r.returncode == 0 and "TWO-DEVICE OK" in r.stdout, (r.stdout[-3000:] + r.stderr[-5000:])
