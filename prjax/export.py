@@ -1,0 +1,222 @@
+"""Serialise the inference function with ``jax.export`` (StableHLO), loadable without prjax's model code.
+
+    python -m prjax.export --checkpoint runs/nyu --out prnet_nyu.jaxexport --height 228 --width 304
+    python -m prjax.export --checkpoint runs/kitti --out prnet_kitti.jaxexport --height 352 --width 1216 \\
+        --platforms cpu,cuda
+
+What is exported: ``f(weights, rgb, sparse) -> {"depth", "plane_index", "confidence", "planes"}``
+(regression networks: ``{"depth"}``), the eval-mode forward pass of
+:func:`prjax.evaluate.forward`, with the planes computed inside from the sparse input
+(``pr.make_planes``, the config's setup and depth range).
+
+* Shapes: ``rgb`` float32 ``(b, H, W, 3)`` in [0, 1], ``sparse`` float32 ``(b, H, W, 1)`` in
+  metres (0 = none). The batch ``b`` is symbolic (``jax.export.symbolic_shape``): any batch
+  size works with one file. **H and W are fixed per export** (``--height`` / ``--width``);
+  export once per frame size. Outputs are (b, H, W, 1) (``planes`` (b, D)); depth in metres.
+* Weights: **passed as an argument**, not baked into the StableHLO (which stays small and
+  compiles like the jit-compiled function); they are stored next to it in the same file,
+  as a flat list of arrays in the order of the exported argument ``weights``.
+* Platforms: the current JAX backend by default; ``--platforms cpu,cuda`` lowers for several.
+
+File format (a zip archive, members stored uncompressed)::
+
+    metadata.json   {"format": "prjax-jaxexport", "version": 1, "config": {...}, "model": ...,
+                     "num_planes", "plane_setup", "min_depth", "max_depth", "height", "width",
+                     "inputs": {...shapes...}, "outputs": [...], "platforms": [...], "step", ...}
+    exported.bin    jax.export.Exported.serialize()
+    weights.npz     w00000, w00001, ... (numpy arrays)
+
+Loading needs only jax, numpy and the standard library::
+
+    import io, json, zipfile, numpy as np, jax
+    with zipfile.ZipFile("model.jaxexport") as z:
+        meta = json.loads(z.read("metadata.json"))
+        exp = jax.export.deserialize(bytearray(z.read("exported.bin")))
+        npz = np.load(io.BytesIO(z.read("weights.npz")))
+        weights = [npz[f"w{i:05d}"] for i in range(len(npz.files))]
+    out = exp.call(weights, rgb, sparse)        # dict: depth (b, H, W, 1), ...
+
+:func:`load_exported` does exactly that (this module imports no prjax code at import time).
+"""
+from __future__ import annotations
+
+import argparse
+import io
+import json
+import pathlib
+import sys
+import zipfile
+from typing import Sequence
+
+import numpy as np
+
+FORMAT = "prjax-jaxexport"
+VERSION = 1
+
+__all__ = ["ExportedModel", "export_checkpoint", "load_exported", "main", "save_exported"]
+
+
+def export_checkpoint(ck, height: int, width: int, platforms: Sequence[str] | None = None):
+    """``(jax.export.Exported, flat weights, metadata)`` for a :class:`prjax.evaluate.Checkpoint`."""
+    import jax  # noqa: PLC0415
+    import jax.numpy as jnp  # noqa: PLC0415
+    from prjax.evaluate import PRJaxError, _config_dict, forward  # noqa: PLC0415
+
+    height, width = int(height), int(width)
+    if height < 1 or width < 1:
+        raise PRJaxError(f"--height and --width must be positive, got {height}x{width}")
+    leaves, treedef = jax.tree.flatten(ck.variables)
+    model, mc = ck.model, ck.config.model
+
+    def infer(weights, rgb, sparse):
+        variables = jax.tree.unflatten(treedef, weights)
+        return forward(model, mc, variables, rgb, sparse)
+
+    (b,) = jax.export.symbolic_shape("b")
+    specs = ([jax.ShapeDtypeStruct(np.shape(x), jnp.asarray(x).dtype) for x in leaves],
+             jax.ShapeDtypeStruct((b, height, width, 3), jnp.float32),
+             jax.ShapeDtypeStruct((b, height, width, 1), jnp.float32))
+    plats = tuple(platforms) if platforms else None
+    try:
+        exp = jax.export.export(jax.jit(infer), platforms=plats)(*specs)
+    except ValueError as e:
+        raise PRJaxError(f"export failed: {e}") from e
+    cfg = _config_dict(ck.config)
+    outputs = _out_names(exp)
+    meta = {
+        "format": FORMAT, "version": VERSION,
+        "model": mc.name, "num_planes": int(mc.num_planes), "plane_setup": mc.plane_setup,
+        "min_depth": float(mc.min_depth), "max_depth": float(mc.max_depth),
+        "planes": ("computed inside from the sparse input: pr.make_planes(sparse, num_planes, plane_setup, "
+                   "min_depth, max_depth)") if mc.name == "prnet" else None,
+        "height": height, "width": width,
+        "inputs": {"weights": f"list of {len(leaves)} arrays (weights.npz, in order)",
+                   "rgb": ["b", height, width, 3, "float32 in [0, 1]"],
+                   "sparse": ["b", height, width, 1, "float32 metres, 0 = no measurement"]},
+        "outputs": outputs,
+        "batch": "symbolic (any b >= 1); height and width fixed",
+        "platforms": list(exp.platforms),
+        "checkpoint": str(ck.path), "step": int(ck.step),
+        "jax_version": jax.__version__,
+        "calling_convention_version": int(exp.calling_convention_version),
+        "config": cfg,
+    }
+    return exp, [np.asarray(x) for x in leaves], meta
+
+
+def _out_names(exp) -> list[str]:
+    import jax  # noqa: PLC0415
+
+    dummy = jax.tree.unflatten(exp.out_tree, list(range(len(exp.out_avals))))
+    names = []
+    for k, i in dummy.items():
+        aval = exp.out_avals[i]
+        names.append(f"{k}: {aval.dtype}{list(map(str, aval.shape))}")
+    return names
+
+
+def save_exported(path, exp, weights, meta) -> pathlib.Path:
+    """Write the zip archive described in the module docstring."""
+    try:
+        blob = bytes(exp.serialize())
+    except ImportError as e:  # jax needs the optional 'flatbuffers' package to serialise
+        raise OSError(f"cannot serialise the export: {e} (pip install flatbuffers)") from e
+    p = pathlib.Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    buf = io.BytesIO()
+    np.savez(buf, **{f"w{i:05d}": w for i, w in enumerate(weights)})
+    tmp = p.with_name(p.name + ".tmp")
+    with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_STORED) as z:
+        z.writestr("metadata.json", json.dumps(meta, indent=2, default=str))
+        z.writestr("exported.bin", blob)
+        z.writestr("weights.npz", buf.getvalue())
+    tmp.replace(p)
+    return p
+
+
+class ExportedModel:
+    """A deserialised export: ``model(rgb, sparse) -> dict`` of numpy-convertible arrays."""
+
+    def __init__(self, exported, weights, metadata: dict):
+        import jax  # noqa: PLC0415
+
+        self.exported = exported
+        self.weights = [jax.numpy.asarray(w) for w in weights]
+        self.metadata = metadata
+        self.height, self.width = int(metadata["height"]), int(metadata["width"])
+        self._call = jax.jit(exported.call)
+
+    def __call__(self, rgb, sparse) -> dict:
+        rgb = np.asarray(rgb, np.float32)
+        sparse = np.asarray(sparse, np.float32)
+        if rgb.ndim == 3:
+            rgb, sparse = rgb[None], sparse[None] if sparse.ndim == 3 else sparse[None, ..., None]
+        if sparse.ndim == 3:
+            sparse = sparse[..., None]
+        want = (self.height, self.width)
+        if rgb.shape[1:] != want + (3,) or sparse.shape != rgb.shape[:3] + (1,):
+            raise ValueError(f"this export takes rgb (b, {want[0]}, {want[1]}, 3) and sparse (b, {want[0]}, "
+                             f"{want[1]}, 1); got {rgb.shape} and {sparse.shape} (export again with "
+                             "--height/--width for another size)")
+        return self._call(self.weights, rgb, sparse)
+
+
+def load_exported(path) -> ExportedModel:
+    """Read an export written by :func:`save_exported` (needs only jax and numpy)."""
+    import jax  # noqa: PLC0415
+
+    p = pathlib.Path(path)
+    if not p.is_file():
+        raise FileNotFoundError(f"no exported model at {p}")
+    try:
+        with zipfile.ZipFile(p) as z:
+            meta = json.loads(z.read("metadata.json"))
+            blob = z.read("exported.bin")
+            npz = np.load(io.BytesIO(z.read("weights.npz")))
+            weights = [npz[f"w{i:05d}"] for i in range(len(npz.files))]
+    except (zipfile.BadZipFile, KeyError) as e:
+        raise ValueError(f"{p} is not a prjax export ({e})") from e
+    if meta.get("format") != FORMAT:
+        raise ValueError(f"{p} is not a prjax export (format {meta.get('format')!r})")
+    return ExportedModel(jax.export.deserialize(bytearray(blob)), weights, meta)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="python -m prjax.export",
+        description="Serialise the PR-Net inference function (jax.export, StableHLO, symbolic batch) "
+                    "with its weights and metadata into one file.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--checkpoint", required=True, help="training work directory or checkpoint step dir")
+    p.add_argument("--which", default="best", choices=("best", "latest"))
+    p.add_argument("--config", help="config file; default: the config.json saved by training")
+    p.add_argument("--out", required=True, help="output file, e.g. model.jaxexport")
+    p.add_argument("--height", type=int, required=True, help="frame height of this export")
+    p.add_argument("--width", type=int, required=True, help="frame width of this export")
+    p.add_argument("--platforms", default="", help="comma-separated, e.g. cpu,cuda (default: current backend)")
+    p.add_argument("--traceback", action="store_true", help="show the Python trace on errors")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    from prjax.evaluate import checkpoint_and_config, run_cli, split_config_overrides  # noqa: PLC0415
+
+    argv = sys.argv[1:] if argv is None else list(argv)
+
+    def body():
+        rest, overrides = split_config_overrides(argv)
+        args = build_parser().parse_args(rest)
+        ck = checkpoint_and_config(args.checkpoint, args.config, overrides, args.which)
+        plats = [s.strip() for s in args.platforms.split(",") if s.strip()] or None
+        exp, weights, meta = export_checkpoint(ck, args.height, args.width, plats)
+        p = save_exported(args.out, exp, weights, meta)
+        print(f"wrote {p} ({p.stat().st_size / 1e6:.1f} MB): {meta['model']} step {meta['step']}, "
+              f"inputs rgb (b, {args.height}, {args.width}, 3), sparse (b, {args.height}, {args.width}, 1), "
+              f"batch symbolic, platforms {meta['platforms']}")
+        return 0
+
+    return run_cli(body, "--traceback" in argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

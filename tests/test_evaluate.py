@@ -1,0 +1,277 @@
+"""prjax/evaluate.py and evaluate.py: metrics table + JSON on a tiny trained checkpoint, determinism,
+checkpoint resolution, baselines on the real NYU / KITTI frames, the regression row, bad input.
+
+Compile budget: the session fixture ``tiny_workdir`` trains PR-Net for 2 steps at 64x64
+(train step + eval step compiled by prjax.train); every test here then shares one
+compilation of the eval forward pass (64x64, batch 1; ``prjax.evaluate.inference_fn`` is
+cached per model config). The regression row adds one small compile. The fixture is also
+used by tests/test_predict.py and tests/test_export.py (one training run per session).
+"""
+import importlib.util
+import json
+import math
+import pathlib
+import shutil
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from prjax import evaluate as ev
+
+REPO = pathlib.Path(__file__).resolve().parents[1]
+TINY = 64                     # frame size of the tiny run
+_TINY_RUN: dict = {}          # one training run per test session, shared by the three test files
+
+
+def load_config(name: str):
+    spec = importlib.util.spec_from_file_location(f"cfg_{name}", REPO / "configs" / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod.get_config()
+
+
+def tiny_config():
+    """configs/synthetic_tiny.py at 64x64: 4 training frames, batch 2, 2 steps; 4 validation frames."""
+    c = load_config("synthetic_tiny")
+    c.data.height = c.data.width = TINY
+    c.data.num_sparse = 60
+    c.data.train_size = 4
+    c.data.val_size = 4
+    c.batch_size = 2
+    c.num_epochs = 1
+    c.max_steps = 2
+    c.log_every_steps = 1
+    c.checkpoint_every_steps = 0
+    c.eval_every_epochs = 1
+    c.num_val_pictures = 1
+    c.progress_bar = False
+    return c
+
+
+def get_tiny_workdir(tmp_path_factory) -> pathlib.Path:
+    """Train the tiny checkpoint once per session (train_and_evaluate) and return its workdir."""
+    if "workdir" not in _TINY_RUN:
+        from prjax import train as train_lib
+
+        wd = tmp_path_factory.mktemp("tiny_prnet")
+        train_lib.train_and_evaluate(tiny_config(), str(wd))
+        _TINY_RUN["workdir"] = wd
+    return _TINY_RUN["workdir"]
+
+
+@pytest.fixture(scope="session")
+def tiny_workdir(tmp_path_factory):
+    return get_tiny_workdir(tmp_path_factory)
+
+
+def run_main(argv, capsys):
+    """prjax.evaluate.main in-process -> (exit code, stdout, stderr)."""
+    try:
+        code = ev.main(list(argv))
+    except SystemExit as e:
+        code = e.code
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
+def metric_rows(result):
+    return {m: [{k: v for k, v in r.items()} for r in d["per_image"]] for m, d in result["methods"].items()}
+
+
+# ------------------------------------------------------------------ the table on a trained checkpoint
+@pytest.mark.slow
+def test_metrics_table_and_json(tiny_workdir, tmp_path, capsys):
+    out = tmp_path / "eval"
+    code, stdout, err = run_main(["--checkpoint", str(tiny_workdir), "--out", str(out)], capsys)
+    assert code == 0, err
+    for text in ("PR-Net (step 2)", "classical fill", "nearest neighbour", "mean sparse",
+                 "RMSE [m]", "MAE [m]", "REL", "d1 [%]", "ms/image"):
+        assert text in stdout, text
+    res = json.loads((out / "metrics.json").read_text())
+    assert (out / "metrics.txt").read_text().strip() == res["table"].strip()
+    assert res["units"] == "nyu" and res["num_images"] == 4 and res["step"] == 2
+    assert list(res["methods"]) == ["prnet", "classical", "nearest", "mean_sparse"]
+    for name, m in res["methods"].items():
+        assert len(m["per_image"]) == 4
+        agg = m["aggregate"]
+        for k in ("rmse", "mae", "rel", "delta1", "delta2", "delta3", "irmse", "imae"):
+            assert math.isfinite(agg[k]), (name, k)
+        assert 0 <= agg["delta1"] <= agg["delta2"] <= agg["delta3"] <= 100  # percent
+        assert agg["rmse"] == pytest.approx(m["aggregate_si"]["rmse"])      # metres stay metres
+        assert agg["delta1"] == pytest.approx(100 * m["aggregate_si"]["delta1"])
+        assert np.mean([r["rmse"] for r in m["per_image"]]) == pytest.approx(agg["rmse"])
+        assert m["seconds_per_image"]["mean"] > 0
+    # the network's numbers equal prjax.train's validation on the same frames
+    val = [json.loads(l) for l in (tiny_workdir / "val.jsonl").read_text().splitlines()][-1]
+    assert res["methods"]["prnet"]["aggregate"]["rmse"] == pytest.approx(val["rmse"], rel=1e-4)
+    assert res["methods"]["mean_sparse"]["aggregate"]["rmse"] == pytest.approx(
+        val["baseline_mean_sparse_rmse"], rel=1e-4)
+    with capsys.disabled():
+        print("\n" + res["table"])
+
+
+@pytest.mark.slow
+def test_two_runs_give_identical_numbers(tiny_workdir, tmp_path):
+    ck = ev.load_checkpoint(tiny_workdir)
+    a = ev.evaluate(ck.config, ck, out_dir=tmp_path / "a", verbose=False)
+    ck2 = ev.load_checkpoint(tiny_workdir / "checkpoints" / "2")      # a step dir, same weights
+    b = ev.evaluate(ck2.config, ck2, out_dir=tmp_path / "b", verbose=False)
+    assert metric_rows(a) == metric_rows(b)
+
+
+@pytest.mark.slow
+def test_explicit_config_and_which_latest(tiny_workdir, tmp_path, capsys):
+    # the shipped config has the same model settings as the run (only data sizes differ)
+    code, stdout, err = run_main(["--checkpoint", str(tiny_workdir), "--which", "latest",
+                                  "--config", str(REPO / "configs" / "synthetic_tiny.py"),
+                                  "--config.data.height=64", "--config.data.width=64",
+                                  "--config.data.val_size=2", "--out", str(tmp_path), "--quiet"], capsys)
+    assert code == 0, err
+    res = json.loads((tmp_path / "metrics.json").read_text())
+    assert res["num_images"] == 2 and res["checkpoint"].endswith("checkpoints/2")
+    # without --config, overrides change the run's saved config (outdoor scenes -> KITTI units) ...
+    code, stdout, err = run_main(["--checkpoint", str(tiny_workdir), "--config.data.scene=outdoor",
+                                  "--config.data.val_size", "2", "--out", str(tmp_path / "outdoor")], capsys)
+    assert code == 0, err
+    assert "RMSE [mm]" in stdout and "iRMSE [1/km]" in stdout
+    res = json.loads((tmp_path / "outdoor" / "metrics.json").read_text())
+    assert res["units"] == "kitti" and res["num_images"] == 2
+    agg, si = res["methods"]["prnet"]["aggregate"], res["methods"]["prnet"]["aggregate_si"]
+    assert agg["rmse"] == pytest.approx(1000 * si["rmse"]) and agg["irmse"] == pytest.approx(1000 * si["irmse"])
+    # ... but not its model
+    code, _, err = run_main(["--checkpoint", str(tiny_workdir), "--config.model.num_planes=16"], capsys)
+    assert code == 2 and "cannot be overridden" in err
+
+
+@pytest.mark.slow
+def test_regression_checkpoint_row(tiny_workdir, tmp_path, capsys):
+    """A direct-regression run (written with prjax.checkpoint, untrained weights) adds its row."""
+    import jax
+    import jax.numpy as jnp
+    from prjax import checkpoint as ckpt_lib
+    from prjax import model as model_lib
+
+    cfg = tiny_config()
+    cfg.model.name = "regression"
+    net = model_lib.build_model(cfg.model)
+    shapes = jax.eval_shape(lambda: net.init(jax.random.PRNGKey(0), jnp.zeros((1, 64, 64, 3)),
+                                             jnp.zeros((1, 64, 64, 1)), None, train=False))
+    rng = np.random.default_rng(0)
+    variables = jax.tree.map(lambda s: (0.02 * rng.standard_normal(s.shape)).astype(np.float32), shapes)
+    variables["batch_stats"] = jax.tree.map(np.abs, variables["batch_stats"])
+    wd = tmp_path / "regression_run"
+    ckpt_lib.save_config(wd, cfg)
+    ckpts = ckpt_lib.Checkpoints(wd)
+    ckpts.save(1, {"step": np.int32(1), "params": variables["params"],
+                   "batch_stats": variables["batch_stats"]}, {"step": 1})
+    ckpts.close()
+
+    out = tmp_path / "eval"
+    code, stdout, err = run_main(["--checkpoint", str(tiny_workdir), "--regression_checkpoint", str(wd),
+                                  "--max_images", "2", "--out", str(out)], capsys)
+    assert code == 0, err
+    assert "direct regression (step 1)" in stdout
+    res = json.loads((out / "metrics.json").read_text())
+    assert list(res["methods"]) == ["prnet", "regression", "classical", "nearest", "mean_sparse"]
+    assert math.isfinite(res["methods"]["regression"]["aggregate"]["rmse"])
+
+    # a PR-Net run given as --regression_checkpoint is refused
+    code, _, err = run_main(["--checkpoint", str(tiny_workdir), "--regression_checkpoint", str(tiny_workdir),
+                             "--out", str(tmp_path / "x")], capsys)
+    assert code == 2 and "not the direct-regression baseline" in err
+
+
+# ------------------------------------------------------------------ baselines on the real frames
+def _gt_mean_rmse(ds_cfg, n):
+    """Mean per-frame RMSE of predicting the frame's mean ground-truth depth everywhere (a constant)."""
+    ds = ev.make_eval_dataset(ds_cfg, n)
+    vals = []
+    for i in range(len(ds)):
+        g = ds.get(i)["gt"]
+        v = g[g > 0]
+        vals.append(float(np.sqrt(np.mean((v - v.mean()) ** 2))))
+    return float(np.mean(vals))
+
+
+@pytest.mark.parametrize("dataset, sub, n, units", [("nyu", "nyu", 4, "nyu"), ("kitti", "kitti", 3, "kitti")])
+def test_baselines_on_real_frames(realdata, tmp_path, capsys, dataset, sub, n, units):
+    out = tmp_path / dataset
+    code, stdout, err = run_main(["--baselines_only", "--dataset", dataset, "--data_path", str(realdata / sub),
+                                  "--out", str(out)], capsys)
+    assert code == 0, err
+    res = json.loads((out / "metrics.json").read_text())
+    assert res["num_images"] == n and res["units"] == units
+    assert ("RMSE [mm]" in stdout) == (units == "kitti")
+    from prjax.config import base_config
+    cfg = ev.prepare_data_config(base_config(), dataset, str(realdata / sub))
+    const = _gt_mean_rmse(cfg, n)                                # metres
+    for m in ("classical", "nearest"):
+        rmse = res["methods"][m]["aggregate_si"]["rmse"]
+        assert math.isfinite(rmse)
+        assert rmse < 0.6 * const, (m, rmse, const)      # NYU classical: 0.66 m vs 1.27 m
+    with capsys.disabled():
+        print(f"\n{dataset}: constant (gt mean) RMSE {const:.3f} m\n{res['table']}")
+
+
+# ------------------------------------------------------------------ bad input: message + exit 2
+def test_missing_checkpoint_and_arguments(tmp_path, capsys):
+    code, _, err = run_main(["--checkpoint", str(tmp_path / "nope")], capsys)
+    assert code == 2 and "checkpoint not found" in err
+    code, _, err = run_main([], capsys)
+    assert code == 2 and "--checkpoint is required" in err
+    (tmp_path / "empty").mkdir()
+    code, _, err = run_main(["--checkpoint", str(tmp_path / "empty")], capsys)
+    assert code == 2 and "not a prjax checkpoint" in err
+    code, _, err = run_main(["--baselines_only", "--dataset", "nyu", "--data_path", str(tmp_path / "nyu")], capsys)
+    assert code == 2 and "data path not found" in err
+    code, _, err = run_main(["--baselines_only", "--dataset", "nyu"], capsys)
+    assert code == 2 and "--data_path is required" in err
+
+
+@pytest.mark.slow
+def test_config_that_does_not_match_the_checkpoint(tiny_workdir, tmp_path, capsys):
+    # an explicit config with another D than the run's saved config
+    code, _, err = run_main(["--checkpoint", str(tiny_workdir), "--config", str(REPO / "configs" / "synthetic_tiny.py"),
+                             "--config.model.num_planes=16"], capsys)
+    assert code == 2 and "model.num_planes: checkpoint 8 vs config 16" in err
+    # a saved config that lies about D: the parameter shapes do not fit (caught before any apply)
+    wd = tmp_path / "copy"
+    shutil.copytree(tiny_workdir / "checkpoints", wd / "checkpoints")
+    saved = json.loads((tiny_workdir / "config.json").read_text())
+    saved["model"]["num_planes"] = 16
+    (wd / "config.json").write_text(json.dumps(saved))
+    code, _, err = run_main(["--checkpoint", str(wd)], capsys)
+    assert code == 2 and "does not fit the network" in err and "num_planes=16" in err
+    # a config override of a field that does not exist
+    code, _, err = run_main(["--checkpoint", str(tiny_workdir), "--config", str(REPO / "configs" / "synthetic_tiny.py"),
+                             "--config.model.planes=16"], capsys)
+    assert code == 2 and "unknown config field" in err
+
+
+def test_frame_without_sparse_points_is_an_error(tmp_path, capsys):
+    import cv2
+
+    root = tmp_path / "frames"
+    for d in ("image", "sparse", "gt"):
+        (root / d).mkdir(parents=True)
+    cv2.imwrite(str(root / "image" / "a.png"), np.full((16, 16, 3), 100, np.uint8))
+    cv2.imwrite(str(root / "sparse" / "a.png"), np.zeros((16, 16), np.uint16))
+    cv2.imwrite(str(root / "gt" / "a.png"), np.full((16, 16), 512, np.uint16))
+    code, _, err = run_main(["--baselines_only", "--dataset", "folder", "--data_path", str(root),
+                             "--out", str(tmp_path / "o")], capsys)
+    assert code == 2 and "no valid (> 0) point" in err and "a" in err
+    # frames without any ground truth: nothing to evaluate (not a table of n/a)
+    shutil.rmtree(root / "gt")
+    cv2.imwrite(str(root / "sparse" / "a.png"), np.full((16, 16), 512, np.uint16))
+    code, _, err = run_main(["--baselines_only", "--dataset", "folder", "--data_path", str(root),
+                             "--out", str(tmp_path / "o")], capsys)
+    assert code == 2 and "has ground truth" in err and "prjax.predict" in err
+
+
+def test_command_line_exit_code_without_traceback(tmp_path):
+    r = subprocess.run([sys.executable, str(REPO / "evaluate.py"), "--checkpoint", str(tmp_path / "missing")],
+                       capture_output=True, text=True, cwd=tmp_path, timeout=120)
+    assert r.returncode == 2
+    assert "checkpoint not found" in r.stderr and "Traceback" not in r.stderr

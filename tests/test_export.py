@@ -1,0 +1,123 @@
+"""prjax/export.py: jax.export round trip (symbolic batch, weights as an argument), reloaded in a
+fresh process without the model code, equal to model.apply; CLI errors.
+
+Compile budget: the reference is the session's cached 64x64 batch-1 forward pass
+(prjax.evaluate.inference_fn, shared with tests/test_evaluate.py); the reloaded function
+compiles once in the subprocess (at batch 3, to exercise the symbolic batch).
+"""
+import json
+import pathlib
+import subprocess
+import sys
+import textwrap
+import zipfile
+
+import numpy as np
+import pytest
+
+from prjax import evaluate as ev
+from prjax import export as export_lib
+from test_evaluate import TINY, get_tiny_workdir
+
+REPO = pathlib.Path(__file__).resolve().parents[1]
+
+
+
+@pytest.fixture(scope="session")
+def tiny_workdir(tmp_path_factory):
+    return get_tiny_workdir(tmp_path_factory)
+
+
+def run_main(argv, capsys):
+    try:
+        code = export_lib.main([str(a) for a in argv])
+    except SystemExit as e:
+        code = e.code
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
+def inputs(b, h, w, seed=0):
+    rng = np.random.default_rng(seed)
+    rgb = rng.random((b, h, w, 3), dtype=np.float32)
+    gt = rng.uniform(0.5, 9.0, (b, h, w, 1)).astype(np.float32)
+    sparse = np.where(rng.random((b, h, w, 1)) < 0.02, gt, 0).astype(np.float32)
+    return rgb, sparse
+
+
+@pytest.mark.slow
+def test_export_round_trip_without_model_code(tiny_workdir, tmp_path, capsys):
+    pytest.importorskip("flatbuffers", reason="jax.export serialisation needs the 'flatbuffers' package")
+    path = tmp_path / "model.jaxexport"
+    code, stdout, err = run_main(["--checkpoint", tiny_workdir, "--out", path, "--height", TINY,
+                                  "--width", TINY], capsys)
+    assert code == 0, err
+    assert "batch symbolic" in stdout
+    with zipfile.ZipFile(path) as z:
+        assert sorted(z.namelist()) == ["exported.bin", "metadata.json", "weights.npz"]
+        meta = json.loads(z.read("metadata.json"))
+    assert meta["format"] == "prjax-jaxexport" and meta["height"] == meta["width"] == TINY
+    assert meta["num_planes"] == 8 and meta["plane_setup"] == "UR" and meta["model"] == "prnet"
+    assert meta["config"]["model"]["num_planes"] == 8 and meta["step"] == 2
+    assert meta["inputs"]["rgb"][:4] == ["b", TINY, TINY, 3]
+
+    rgb, sparse = inputs(3, TINY, TINY)
+    np.save(tmp_path / "rgb.npy", rgb)
+    np.save(tmp_path / "sparse.npy", sparse)
+    script = textwrap.dedent(f"""
+        import io, json, sys, zipfile
+        import numpy as np
+        import jax
+        jax.config.update("jax_compilation_cache_dir", {str(REPO / '.jax_cache')!r})
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+        with zipfile.ZipFile({str(path)!r}) as z:
+            meta = json.loads(z.read("metadata.json"))
+            exp = jax.export.deserialize(bytearray(z.read("exported.bin")))
+            npz = np.load(io.BytesIO(z.read("weights.npz")))
+            weights = [npz[f"w{{i:05d}}"] for i in range(len(npz.files))]
+        assert str(exp.in_avals[-1].shape[0]) == "b", exp.in_avals[-1]
+        out = exp.call(weights, np.load({str(tmp_path / 'rgb.npy')!r}), np.load({str(tmp_path / 'sparse.npy')!r}))
+        np.save({str(tmp_path / 'depth.npy')!r}, np.asarray(out["depth"]))
+        np.save({str(tmp_path / 'planes.npy')!r}, np.asarray(out["planes"]))
+        bad = [m for m in sys.modules if m.startswith(("flax", "prjax", "optax", "orbax"))]
+        assert not bad, bad
+        print("ok", sorted(out))
+    """)
+    r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=600,
+                       cwd=tmp_path)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "ok ['confidence', 'depth', 'plane_index', 'planes']" in r.stdout
+
+    # reference: model.apply through the jit-compiled forward pass, one frame at a time
+    ck = ev.load_checkpoint(tiny_workdir)
+    fn = ev.inference_fn(ck.config.model)
+    ref = [fn(ck.variables, rgb[i:i + 1], sparse[i:i + 1]) for i in range(3)]
+    depth = np.load(tmp_path / "depth.npy")
+    assert depth.shape == (3, TINY, TINY, 1)
+    np.testing.assert_allclose(depth, np.concatenate([np.asarray(o["depth"]) for o in ref]), rtol=1e-4, atol=1e-4)
+    np.testing.assert_allclose(np.load(tmp_path / "planes.npy"),
+                               np.concatenate([np.asarray(o["planes"]) for o in ref]), rtol=1e-6)
+
+    # the helper loader (this module imports no prjax model code) refuses other sizes clearly
+    m = export_lib.load_exported(path)
+    assert m.metadata["step"] == 2
+    with pytest.raises(ValueError, match="export again with --height/--width"):
+        m(np.zeros((1, 32, 32, 3), np.float32), np.zeros((1, 32, 32, 1), np.float32))
+
+
+def test_export_bad_input(tmp_path, capsys):
+    code, _, err = run_main(["--checkpoint", tmp_path / "missing", "--out", tmp_path / "m.jaxexport",
+                             "--height", 32, "--width", 32], capsys)
+    assert code == 2 and "checkpoint not found" in err
+    (tmp_path / "junk.jaxexport").write_bytes(b"not a zip")
+    with pytest.raises(ValueError, match="not a prjax export"):
+        export_lib.load_exported(tmp_path / "junk.jaxexport")
+    with pytest.raises(FileNotFoundError):
+        export_lib.load_exported(tmp_path / "none.jaxexport")
+
+
+@pytest.mark.slow
+def test_export_bad_size(tiny_workdir, tmp_path, capsys):
+    code, _, err = run_main(["--checkpoint", tiny_workdir, "--out", tmp_path / "m.jaxexport",
+                             "--height", 0, "--width", 32], capsys)
+    assert code == 2 and "must be positive" in err

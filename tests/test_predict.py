@@ -1,0 +1,212 @@
+"""prjax/predict.py: dense depth for the user's own frames (real NYU and KITTI frames), the KITTI
+submission layout, and bad input (message + exit 2, never a trace).
+
+Compile budget: the network runs at one size only, 228x304 (NYU's evaluation crop; the
+KITTI frames are cut to a 304x228 bottom-centre window of the 1216x352 crop), so the
+forward pass compiles once for this file. The checkpoint is the session's tiny run
+(tests/test_evaluate.py).
+"""
+import json
+import pathlib
+import subprocess
+import sys
+
+import cv2
+import numpy as np
+import pytest
+
+from prjax import predict
+from prjax.data.io import read_depth_png
+from test_evaluate import get_tiny_workdir
+
+REPO = pathlib.Path(__file__).resolve().parents[1]
+H, W = 228, 304
+
+
+@pytest.fixture(scope="session")
+def tiny_workdir(tmp_path_factory):
+    return get_tiny_workdir(tmp_path_factory)
+
+
+def run_main(argv, capsys):
+    try:
+        code = predict.main([str(a) for a in argv])
+    except SystemExit as e:
+        code = e.code
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
+def write_png16(path, depth_m, scale=256.0):
+    path.parent.mkdir(parents=True, exist_ok=True)
+    v = np.clip(np.round(np.asarray(depth_m, np.float64) * scale), 0, 65535).astype(np.uint16)
+    assert cv2.imwrite(str(path), v)
+
+
+def write_rgb(path, rgb):
+    path.parent.mkdir(parents=True, exist_ok=True)
+    a = np.asarray(rgb)
+    if a.dtype != np.uint8:
+        a = np.round(np.clip(a, 0, 1) * 255).astype(np.uint8)
+    assert cv2.imwrite(str(path), cv2.cvtColor(a, cv2.COLOR_RGB2BGR))
+
+
+@pytest.fixture(scope="session")
+def nyu_frames(realdata, tmp_path_factory):
+    """The real NYU frames at their evaluation crop (304x228, 500 points), as PNG + .npy files."""
+    from prjax.data.nyu import NYUDataset
+
+    root = tmp_path_factory.mktemp("nyu_frames")
+    ds = NYUDataset(realdata / "nyu", split="val")
+    for i in range(2):
+        s = ds.get(i)
+        stem = f"nyu_{i:02d}"
+        write_rgb(root / "rgb" / f"{stem}.png", s["rgb"])
+        for folder, key in (("sparse", "sparse"), ("gt", "gt")):
+            (root / folder).mkdir(exist_ok=True)
+            np.save(root / folder / f"{stem}.npy", s[key][..., 0])
+    return root
+
+
+@pytest.fixture(scope="session")
+def kitti_frames(realdata, tmp_path_factory):
+    """The KITTI selected-validation frames, bottom-centre 304x228 window, official file names."""
+    root = tmp_path_factory.mktemp("kitti_frames")
+    src = realdata / "kitti" / "depth_selection" / "val_selection_cropped"
+    for sp in sorted((src / "velodyne_raw").glob("*.png"))[:2]:
+        img = src / "image" / sp.name.replace("_velodyne_raw_", "_image_")
+        gt = src / "groundtruth_depth" / sp.name.replace("_velodyne_raw_", "_groundtruth_depth_")
+        rgb = cv2.imread(str(img), cv2.IMREAD_UNCHANGED)
+        h, w = rgb.shape[:2]
+        y0, x0 = h - H, (w - W) // 2
+        cut = (slice(y0, y0 + H), slice(x0, x0 + W))
+        (root / "image").mkdir(exist_ok=True)
+        assert cv2.imwrite(str(root / "image" / img.name), rgb[cut])
+        for folder, f in (("velodyne_raw", sp), ("groundtruth_depth", gt)):
+            (root / folder).mkdir(exist_ok=True)
+            assert cv2.imwrite(str(root / folder / f.name), cv2.imread(str(f), cv2.IMREAD_UNCHANGED)[cut])
+    return root
+
+
+def check_outputs(out, stems, sparse_dir):
+    for stem in stems:
+        png = read_depth_png(out / f"{stem}.png", 256.0)
+        npy = np.load(out / f"{stem}.npy")
+        assert png.shape == npy.shape == (H, W)
+        assert npy.dtype == np.float32 and np.isfinite(npy).all() and (npy > 0).all()
+        assert np.abs(png - npy).max() <= 0.5 / 256 + 1e-6          # PNG = round(m x 256)
+        panel = cv2.imread(str(out / f"{stem}_panel.png"))
+        assert panel is not None and panel.shape[0] >= H and panel.shape[1] >= W
+    rec = json.loads((out / "predictions.json").read_text())
+    assert [f["name"] for f in rec["frames"]] == stems
+    return rec
+
+
+@pytest.mark.slow
+def test_predict_real_nyu_and_kitti_frames(tiny_workdir, nyu_frames, kitti_frames, tmp_path, capsys):
+    out = tmp_path / "nyu"
+    code, stdout, err = run_main(["--checkpoint", tiny_workdir, "--rgb", nyu_frames / "rgb",
+                                  "--sparse", nyu_frames / "sparse", "--gt", nyu_frames / "gt", "--out", out], capsys)
+    assert code == 0, err
+    rec = check_outputs(out, ["nyu_00", "nyu_01"], nyu_frames / "sparse")
+    assert all(f["sparse_points"] == 500 and np.isfinite(f["rmse"]) for f in rec["frames"])
+    with capsys.disabled():
+        print("\n" + stdout)
+
+    out = tmp_path / "kitti"
+    code, stdout, err = run_main(["--checkpoint", tiny_workdir, "--rgb", kitti_frames / "image",
+                                  "--sparse", kitti_frames / "velodyne_raw", "--gt", kitti_frames / "groundtruth_depth",
+                                  "--out", out], capsys)
+    assert code == 0, err
+    stems = sorted(p.stem for p in (kitti_frames / "image").glob("*.png"))
+    rec = check_outputs(out, stems, kitti_frames / "velodyne_raw")
+    assert "compiled" not in stdout          # same frame size as the NYU run: no second compile
+    with capsys.disabled():
+        print(stdout)
+
+    # a single frame given as files, with a millimetre-style depth scale on the way in
+    one = tmp_path / "one"
+    sp = np.load(nyu_frames / "sparse" / "nyu_00.npy")
+    write_png16(tmp_path / "sparse_mm.png", sp, scale=1000.0)
+    code, _, err = run_main(["--checkpoint", tiny_workdir, "--rgb", nyu_frames / "rgb" / "nyu_00.png",
+                             "--sparse", tmp_path / "sparse_mm.png", "--depth_scale", "1000", "--out", one], capsys)
+    assert code == 0, err
+    a, b = np.load(one / "nyu_00.npy"), np.load(out.parent / "nyu" / "nyu_00.npy")
+    assert np.abs(a - b).max() < 0.05        # same input up to 1 mm quantisation
+
+
+@pytest.mark.slow
+def test_kitti_submission_layout(tiny_workdir, kitti_frames, tmp_path, capsys):
+    out = tmp_path / "submission"
+    code, _, err = run_main(["--checkpoint", tiny_workdir, "--rgb", kitti_frames / "image",
+                             "--sparse", kitti_frames / "velodyne_raw", "--out", out, "--kitti_submission"], capsys)
+    assert code == 0, err
+    want = sorted(p.name for p in (kitti_frames / "velodyne_raw").glob("*.png"))
+    assert sorted(p.name for p in out.iterdir()) == want       # exactly one PNG per input, same name
+    for name in want:
+        v = cv2.imread(str(out / name), cv2.IMREAD_UNCHANGED)
+        assert v.dtype == np.uint16 and v.shape == (H, W) and (v > 0).all()
+
+
+# ------------------------------------------------------------------ bad input
+@pytest.fixture()
+def small_frame(tmp_path):
+    root = tmp_path / "in"
+    write_rgb(root / "rgb.png", np.full((40, 50, 3), 0.5, np.float32))
+    sp = np.zeros((40, 50), np.float32)
+    sp[::7, ::7] = 2.0
+    write_png16(root / "sparse.png", sp)
+    return root
+
+
+def test_bad_input_messages(small_frame, tmp_path, capsys):
+    fake_ckpt = tmp_path / "no_run"
+    # missing file (checked before the checkpoint is even looked at)
+    code, _, err = run_main(["--checkpoint", fake_ckpt, "--rgb", small_frame / "missing.png",
+                             "--sparse", small_frame / "sparse.png", "--out", tmp_path / "o"], capsys)
+    assert code == 2 and "file or folder not found" in err and "missing.png" in err
+    # file + folder mix
+    code, _, err = run_main(["--checkpoint", fake_ckpt, "--rgb", small_frame / "rgb.png", "--sparse", small_frame,
+                             "--out", tmp_path / "o"], capsys)
+    assert code == 2 and "--sparse must be a file" in err
+    # folders whose frames do not match
+    (tmp_path / "imgs").mkdir()
+    (tmp_path / "sps").mkdir()
+    write_rgb(tmp_path / "imgs" / "x.png", np.zeros((8, 8, 3), np.uint8))
+    write_png16(tmp_path / "sps" / "y.png", np.ones((8, 8)))
+    code, _, err = run_main(["--checkpoint", fake_ckpt, "--rgb", tmp_path / "imgs", "--sparse", tmp_path / "sps",
+                             "--out", tmp_path / "o"], capsys)
+    assert code == 2 and "no sparse depth for x.png" in err
+    # missing checkpoint
+    code, _, err = run_main(["--checkpoint", fake_ckpt, "--rgb", small_frame / "rgb.png",
+                             "--sparse", small_frame / "sparse.png", "--out", tmp_path / "o"], capsys)
+    assert code == 2 and "checkpoint not found" in err
+
+
+@pytest.mark.slow
+def test_bad_frames_with_a_checkpoint(tiny_workdir, small_frame, tmp_path, capsys):
+    out = tmp_path / "o"
+    # RGB and sparse of different sizes
+    write_png16(small_frame / "sparse_small.png", np.ones((30, 50)))
+    code, _, err = run_main(["--checkpoint", tiny_workdir, "--rgb", small_frame / "rgb.png",
+                             "--sparse", small_frame / "sparse_small.png", "--out", out], capsys)
+    assert code == 2 and "sparse_small.png" in err and "size" in err
+    # an all-zero sparse map
+    write_png16(small_frame / "zero.png", np.zeros((40, 50)))
+    code, _, err = run_main(["--checkpoint", tiny_workdir, "--rgb", small_frame / "rgb.png",
+                             "--sparse", small_frame / "zero.png", "--out", out], capsys)
+    assert code == 2 and "no valid (> 0) point" in err
+    # an 8-bit PNG as sparse depth
+    cv2.imwrite(str(small_frame / "eight.png"), np.ones((40, 50), np.uint8))
+    code, _, err = run_main(["--checkpoint", tiny_workdir, "--rgb", small_frame / "rgb.png",
+                             "--sparse", small_frame / "eight.png", "--out", out], capsys)
+    assert code == 2 and "16-bit" in err
+    assert not out.exists() or not any(out.iterdir())            # nothing written for bad input
+
+
+def test_command_line_exit_code_without_traceback(small_frame, tmp_path):
+    r = subprocess.run([sys.executable, "-m", "prjax.predict", "--checkpoint", str(tmp_path / "none"),
+                        "--rgb", str(small_frame / "nope.png"), "--sparse", str(small_frame / "sparse.png"),
+                        "--out", str(tmp_path / "o")], capture_output=True, text=True, cwd=REPO, timeout=120)
+    assert r.returncode == 2
+    assert "nope.png" in r.stderr and "Traceback" not in r.stderr
