@@ -24,11 +24,21 @@ Data parallelism (``config.parallel``):
   the collectives, BatchNorm statistics are those of the global batch, and the
   step equals the single-device step on the same batch (to float tolerance).
 
-Multi-host: ``jax.distributed.initialize`` runs first (config.distributed or
-the environment); every process reads its own shard of the data
-(``BatchIterator(shard_index=process_index, shard_count=process_count)``) and
-only process 0 writes logs, plots and pictures (orbax coordinates the
-checkpoint writes of all processes).
+Multi-process (multi-host): ``jax.distributed.initialize`` runs first
+(:func:`maybe_initialize_distributed`: config.distributed, the environment, or
+JAX's cluster auto-detection). Every process reads its own shard of the data
+(``BatchIterator(shard_index=process_index, shard_count=process_count)``:
+disjoint, together the whole epoch, a function of the seed only) with
+``batch_size / process_count`` rows per step and feeds them to its local
+devices; the steps above then average over *all* devices of all processes
+(``pmap``'s ``pmean`` spans every process's devices; in ``"sharding"`` mode
+the batch is one global array built with
+``jax.make_array_from_process_local_data`` and the state is a global
+replicated array). All processes call the checkpoint save/restore (orbax
+coordinates them: the state is host numpy, identical on every process, and
+process 0 writes it); only process 0 writes config.json, the JSONL logs,
+plots and pictures. The work directory must be on a filesystem shared by all
+processes; resume with the same number of processes.
 """
 from __future__ import annotations
 
@@ -168,33 +178,79 @@ def validate_config(config: ml_collections.ConfigDict, *, num_devices: int | Non
         raise ConfigError("invalid config:\n  " + "\n  ".join(errors))
 
 
-def maybe_initialize_distributed(config) -> None:
-    """``jax.distributed.initialize`` for multi-host runs; must run before devices are touched.
+# Environment variables read by :func:`maybe_initialize_distributed` (first found wins).
+ENV_COORDINATOR = ("PRJAX_COORDINATOR_ADDRESS", "JAX_COORDINATOR_ADDRESS")
+ENV_NUM_PROCESSES = ("PRJAX_NUM_PROCESSES", "JAX_NUM_PROCESSES")
+ENV_PROCESS_ID = ("PRJAX_PROCESS_ID", "JAX_PROCESS_ID")
+ENV_ENABLE = "PRJAX_DISTRIBUTED"         # "1": join a multi-process run, JAX auto-detects the cluster
 
-    Enabled by ``config.distributed.enabled`` or the environment variable
-    ``PRJAX_COORDINATOR_ADDRESS``. Address, process count and id come from the
-    config when set (non-empty / >= 0), else from ``PRJAX_COORDINATOR_ADDRESS``,
-    ``PRJAX_NUM_PROCESSES``, ``PRJAX_PROCESS_ID``, else JAX's own cluster
-    auto-detection (SLURM, TPU pods, ...).
+
+def _env(names, default=""):
+    for n in names:
+        v = os.environ.get(n, "").strip()
+        if v:
+            return v
+    return default
+
+
+def distributed_arguments(config) -> dict | None:
+    """The ``jax.distributed.initialize`` keyword arguments this run asks for, or ``None`` (one process).
+
+    A multi-process run is requested by ``config.distributed.enabled``, by
+    ``PRJAX_DISTRIBUTED=1``, or by a coordinator address in the environment
+    (``PRJAX_COORDINATOR_ADDRESS`` or JAX's own ``JAX_COORDINATOR_ADDRESS``).
+    Each of address, process count and process id comes from the config when
+    set (non-empty / > 0 / >= 0), else from ``PRJAX_*`` / ``JAX_*`` variables
+    (``*_COORDINATOR_ADDRESS``, ``*_NUM_PROCESSES``, ``*_PROCESS_ID``); what
+    is still missing is left to JAX's cluster auto-detection (SLURM, Open MPI,
+    Cloud TPU, Kubernetes...), so ``{}`` means "auto-detect everything".
     """
     dcfg = config.distributed
-    env = os.environ
-    if not (dcfg.enabled or env.get("PRJAX_COORDINATOR_ADDRESS")):
-        return
-    if jax.distributed.is_initialized():
-        return
+    flag = os.environ.get(ENV_ENABLE, "").strip().lower()
+    if flag in ("0", "false", "no", "off") and not dcfg.enabled:
+        return None
+    if not (dcfg.enabled or flag in ("1", "true", "yes", "on") or _env(ENV_COORDINATOR)):
+        return None
+    try:
+        addr = dcfg.coordinator_address or _env(ENV_COORDINATOR)
+        nproc = int(dcfg.num_processes) if dcfg.num_processes > 0 else int(_env(ENV_NUM_PROCESSES, "0"))
+        pid = int(dcfg.process_id) if dcfg.process_id >= 0 else int(_env(ENV_PROCESS_ID, "-1"))
+    except ValueError as e:
+        raise ConfigError(f"bad {'/'.join(ENV_NUM_PROCESSES + ENV_PROCESS_ID)} environment value: {e}") from e
     kwargs = {}
-    addr = dcfg.coordinator_address or env.get("PRJAX_COORDINATOR_ADDRESS", "")
-    nproc = dcfg.num_processes if dcfg.num_processes > 0 else int(env.get("PRJAX_NUM_PROCESSES", "0"))
-    pid = dcfg.process_id if dcfg.process_id >= 0 else int(env.get("PRJAX_PROCESS_ID", "-1"))
     if addr:
         kwargs["coordinator_address"] = addr
     if nproc > 0:
         kwargs["num_processes"] = nproc
     if pid >= 0:
         kwargs["process_id"] = pid
+    if nproc > 0 and pid >= nproc:
+        raise ConfigError(f"distributed.process_id={pid} must be < distributed.num_processes={nproc}")
+    return kwargs
+
+
+def maybe_initialize_distributed(config) -> bool:
+    """``jax.distributed.initialize`` for multi-process runs; must run before devices are touched.
+
+    Does nothing for a single-process run (see :func:`distributed_arguments`
+    for what asks for a multi-process one) or when JAX's distributed runtime
+    is already up. Returns whether this process is part of a multi-process run.
+    """
+    kwargs = distributed_arguments(config)
+    if kwargs is None:
+        return jax.distributed.is_initialized()
+    if jax.distributed.is_initialized():
+        return True
+    from jax._src import xla_bridge  # noqa: PLC0415
+
+    if xla_bridge.backends_are_initialized():
+        raise RuntimeError(
+            "a multi-process run was requested, but JAX's devices were already used in this process; "
+            "maybe_initialize_distributed() (jax.distributed.initialize) must run before anything touches "
+            "a device (jax.devices(), an array, a jit call)")
     log.info("jax.distributed.initialize(%s)", kwargs)
     jax.distributed.initialize(**kwargs)
+    return True
 
 
 # ========================================================================= optimiser
@@ -370,7 +426,16 @@ class Task:
         if self.parallel == "pmap":
             from flax import jax_utils  # noqa: PLC0415
             return jax_utils.replicate(state, self.local_devices, axis_name=AXIS)
-        return jax.device_put(state, self.replicated)
+        if jax.process_count() == 1:
+            return jax.device_put(state, self.replicated)
+        # Multi-process: the same host values on every process become one global
+        # replicated array (each process fills only its addressable devices).
+        def to_global(x):
+            if not hasattr(x, "shape"):
+                return x
+            x = np.asarray(jax.device_get(x))
+            return jax.make_array_from_callback(x.shape, self.replicated, lambda idx: x[idx])
+        return jax.tree.map(to_global, state)
 
     def host_state(self, placed) -> TrainState:
         """One replica of the placed state as host numpy arrays (a copy)."""
@@ -650,7 +715,7 @@ def _run(config, workdir: pathlib.Path, ckpts, *, primary: bool, proc: int, npro
     resuming = ckpts.latest_step() is not None
     if resuming:
         diffs = ckpt_lib.check_resume_compatible(workdir, config)
-        other = {k: v for k, v in diffs.items() if not k.startswith("model.")}
+        other = {k: v for k, v in diffs.items() if not k.startswith(("model.", "distributed."))}
         if other:
             say("resuming with config changes: " + ", ".join(f"{k}: {a!r} -> {b!r}" for k, (a, b) in other.items()))
     if primary:
