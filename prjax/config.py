@@ -9,7 +9,41 @@ Sub-configs are read only by their own module (DESIGN.md):
 ``model`` -> prjax/model.py, ``loss`` -> prjax/losses.py,
 ``data`` -> prjax/data/, ``optim`` -> prjax/train.py.
 """
+import importlib.util
+import pathlib
+import types
+
 import ml_collections
+
+CONFIG_DIR = pathlib.Path(__file__).resolve().parents[1] / "configs"
+
+
+class ConfigFileError(ValueError):
+    """A config file that is missing, does not load, or has no ``get_config()``."""
+
+
+def load_config_module(path) -> types.ModuleType:
+    """Import a config file (``configs/*.py`` or a user's) as a module."""
+    p = pathlib.Path(path)
+    if not p.is_file():
+        raise ConfigFileError(f"config file not found: {p}")
+    spec = importlib.util.spec_from_file_location(f"prjax_cfg_{p.stem}", p)
+    mod = importlib.util.module_from_spec(spec)
+    try:
+        spec.loader.exec_module(mod)
+    except Exception as e:  # noqa: BLE001 -- a broken user file
+        raise ConfigFileError(f"cannot load config file {p}: {type(e).__name__}: {e}") from e
+    if not hasattr(mod, "get_config"):
+        raise ConfigFileError(f"config file {p} has no get_config()")
+    return mod
+
+
+def load_config_file(path) -> ml_collections.ConfigDict:
+    """``get_config()`` of a config file; a bare name such as ``"nyu"`` means ``configs/nyu.py``."""
+    p = pathlib.Path(path)
+    if p.suffix != ".py" and not p.exists():
+        p = CONFIG_DIR / f"{p}.py"
+    return load_config_module(p).get_config()
 
 
 def base_config() -> ml_collections.ConfigDict:
@@ -27,6 +61,7 @@ def base_config() -> ml_collections.ConfigDict:
     c.model.gf_radius = 4
     c.model.gf_eps = 1e-2
     c.model.dtype = "float32"         # compute dtype: "float32" | "bfloat16" (params stay fp32)
+    c.model.conv_impl = "xla"         # strided convs: "xla" (nn.Conv) | "fast" (prjax.conv; bench/RESULTS.md)
 
     # --- loss (prjax/losses.py) ---
     c.loss = ml_collections.ConfigDict()

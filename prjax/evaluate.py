@@ -49,7 +49,6 @@ from __future__ import annotations
 import argparse
 import ast
 import dataclasses
-import importlib.util
 import json
 import math
 import os
@@ -59,6 +58,8 @@ import time
 from typing import Any, Callable, Sequence
 
 import numpy as np
+
+from prjax.config import load_config_file
 
 __all__ = [
     "BASELINE_METHODS",
@@ -81,22 +82,6 @@ class PRJaxError(ValueError):
 
 
 # ============================================================================ config
-def load_config_file(path) -> Any:
-    """``get_config()`` of a config module file (``configs/*.py``)."""
-    p = pathlib.Path(path)
-    if not p.is_file():
-        raise PRJaxError(f"config file not found: {p}")
-    spec = importlib.util.spec_from_file_location(f"prjax_cfg_{p.stem}", p)
-    mod = importlib.util.module_from_spec(spec)
-    try:
-        spec.loader.exec_module(mod)
-    except Exception as e:  # noqa: BLE001 -- a broken user file
-        raise PRJaxError(f"cannot load config file {p}: {type(e).__name__}: {e}") from e
-    if not hasattr(mod, "get_config"):
-        raise PRJaxError(f"config file {p} has no get_config()")
-    return mod.get_config()
-
-
 def _merge(cfg, d: dict, prefix: str = "") -> list[str]:
     """Copy the values of the nested dict ``d`` into the ConfigDict ``cfg``; returns unknown keys."""
     import ml_collections  # noqa: PLC0415

@@ -55,6 +55,8 @@ from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
 
+from prjax.config import load_config_module
+
 REPO = pathlib.Path(__file__).resolve().parents[1]
 DEFAULT_REALDATA = pathlib.Path(os.environ.get("PRJAX_REALDATA", REPO.parent / "shared" / "realdata"))
 SPREAD_NAME = "sample std over seeds (ddof=1)"
@@ -152,12 +154,7 @@ def parse_seeds(text: str | None, default: Sequence[int]) -> list[int]:
 # ============================================================================ configs
 def load_study_config():
     """(base training config, study settings) of ``configs/study.py``."""
-    import importlib.util  # noqa: PLC0415
-
-    path = REPO / "configs" / "study.py"
-    spec = importlib.util.spec_from_file_location("prjax_study_config", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = load_config_module(REPO / "configs" / "study.py")
     return mod.get_config(), mod.get_study_settings()
 
 

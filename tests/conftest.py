@@ -21,3 +21,36 @@ def realdata():
     if not REALDATA.is_dir():
         pytest.skip(f"real test frames not found at {REALDATA} (set PRJAX_REALDATA)")
     return REALDATA
+
+
+TINY = 64  # frame size of the tiny trained checkpoint shared by the evaluate/predict/export tests
+
+
+def tiny_config():
+    """configs/synthetic_tiny.py at 64x64: 4 training frames, batch 2, 2 steps; 4 validation frames."""
+    from prjax.config import load_config_file
+
+    c = load_config_file("synthetic_tiny")
+    c.data.height = c.data.width = TINY
+    c.data.num_sparse = 60
+    c.data.train_size = 4
+    c.data.val_size = 4
+    c.batch_size = 2
+    c.num_epochs = 1
+    c.max_steps = 2
+    c.log_every_steps = 1
+    c.checkpoint_every_steps = 0
+    c.eval_every_epochs = 1
+    c.num_val_pictures = 1
+    c.progress_bar = False
+    return c
+
+
+@pytest.fixture(scope="session")
+def tiny_workdir(tmp_path_factory):
+    """A workdir trained once per test session with ``tiny_config()`` (train_and_evaluate)."""
+    from prjax import train as train_lib
+
+    wd = tmp_path_factory.mktemp("tiny_prnet")
+    train_lib.train_and_evaluate(tiny_config(), str(wd))
+    return wd

@@ -1,6 +1,5 @@
 """The shipped configs: they load, validate, carry the paper's settings, and the command
 line accepts overrides (and rejects unknown fields)."""
-import importlib.util
 import pathlib
 import subprocess
 import sys
@@ -9,22 +8,17 @@ import ml_collections
 import pytest
 
 from prjax import train as train_lib
-from prjax.config import base_config
+from prjax.config import base_config, load_config_file
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 CONFIGS = ("synthetic_tiny", "synthetic", "synthetic_outdoor", "nyu", "kitti")
 
 
-def load(name):
-    spec = importlib.util.spec_from_file_location(f"cfg_{name}", REPO / "configs" / f"{name}.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod.get_config()
 
 
 @pytest.mark.parametrize("name", CONFIGS)
 def test_config_loads_locked_with_the_full_schema(name, tmp_path):
-    c = load(name)
+    c = load_config_file(name)
     assert isinstance(c, ml_collections.ConfigDict) and c.is_locked
     # same fields as the schema (nothing added or lost)
     def keys(d, prefix=""):
@@ -42,14 +36,14 @@ def test_config_loads_locked_with_the_full_schema(name, tmp_path):
 
 @pytest.mark.parametrize("name", CONFIGS)
 def test_paper_optimiser(name):
-    o = load(name).optim
+    o = load_config_file(name).optim
     assert (o.lr, o.b1, o.b2, o.weight_decay) == (1e-3, 0.9, 0.999, 1e-6)
     assert (o.decay_factor, o.decay_every_epochs) == (0.2, 5)
-    assert load(name).num_epochs == 20
+    assert load_config_file(name).num_epochs == 20
 
 
 def test_nyu_is_the_paper_setting():
-    c = load("nyu")
+    c = load_config_file("nyu")
     assert (c.data.dataset, c.data.height, c.data.width) == ("nyu", 228, 304)
     assert (c.data.sparse, c.data.num_sparse) == ("uniform", 500)
     assert c.batch_size == 32
@@ -58,7 +52,7 @@ def test_nyu_is_the_paper_setting():
 
 
 def test_kitti_is_the_paper_setting():
-    c = load("kitti")
+    c = load_config_file("kitti")
     assert (c.data.dataset, c.data.height, c.data.width, c.data.sparse) == ("kitti", 256, 1216, "given")
     assert c.batch_size == 8
     assert (c.model.name, c.model.num_planes, c.model.plane_setup) == ("prnet", 64, "UR")
@@ -67,7 +61,7 @@ def test_kitti_is_the_paper_setting():
 
 
 def test_tiny_is_the_full_network_on_small_frames():
-    c = load("synthetic_tiny")
+    c = load_config_file("synthetic_tiny")
     assert c.data.dataset == "synthetic" and c.data.height * c.data.width <= 96 * 128
     assert (c.model.name, c.model.num_planes, c.model.plane_setup) == ("prnet", 8, "UR")
     assert c.model.guided_filter and c.loss.use_confidence and c.loss.ce_weight == 0.7
@@ -77,13 +71,13 @@ def test_tiny_is_the_full_network_on_small_frames():
 
 
 def test_synthetic_is_nyu_sized():
-    c = load("synthetic")
+    c = load_config_file("synthetic")
     assert (c.data.height, c.data.width, c.data.num_sparse, c.batch_size) == (228, 304, 500, 32)
 
 
 def test_nyu_without_path_fails_validation():
     with pytest.raises(ValueError, match="data.path"):
-        train_lib.validate_config(load("nyu"))
+        train_lib.validate_config(load_config_file("nyu"))
 
 
 def test_command_line_overrides_and_errors(tmp_path):

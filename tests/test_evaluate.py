@@ -7,7 +7,6 @@ compilation of the eval forward pass (64x64, batch 1; ``prjax.evaluate.inference
 cached per model config). The regression row adds one small compile. The fixture is also
 used by tests/test_predict.py and tests/test_export.py (one training run per session).
 """
-import importlib.util
 import json
 import math
 import pathlib
@@ -18,54 +17,11 @@ import sys
 import numpy as np
 import pytest
 
+from conftest import tiny_config
+
 from prjax import evaluate as ev
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
-TINY = 64                     # frame size of the tiny run
-_TINY_RUN: dict = {}          # one training run per test session, shared by the three test files
-
-
-def load_config(name: str):
-    spec = importlib.util.spec_from_file_location(f"cfg_{name}", REPO / "configs" / f"{name}.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod.get_config()
-
-
-def tiny_config():
-    """configs/synthetic_tiny.py at 64x64: 4 training frames, batch 2, 2 steps; 4 validation frames."""
-    c = load_config("synthetic_tiny")
-    c.data.height = c.data.width = TINY
-    c.data.num_sparse = 60
-    c.data.train_size = 4
-    c.data.val_size = 4
-    c.batch_size = 2
-    c.num_epochs = 1
-    c.max_steps = 2
-    c.log_every_steps = 1
-    c.checkpoint_every_steps = 0
-    c.eval_every_epochs = 1
-    c.num_val_pictures = 1
-    c.progress_bar = False
-    return c
-
-
-def get_tiny_workdir(tmp_path_factory) -> pathlib.Path:
-    """Train the tiny checkpoint once per session (train_and_evaluate) and return its workdir."""
-    if "workdir" not in _TINY_RUN:
-        from prjax import train as train_lib
-
-        wd = tmp_path_factory.mktemp("tiny_prnet")
-        train_lib.train_and_evaluate(tiny_config(), str(wd))
-        _TINY_RUN["workdir"] = wd
-    return _TINY_RUN["workdir"]
-
-
-@pytest.fixture(scope="session")
-def tiny_workdir(tmp_path_factory):
-    return get_tiny_workdir(tmp_path_factory)
-
-
 def run_main(argv, capsys):
     """prjax.evaluate.main in-process -> (exit code, stdout, stderr)."""
     try:
@@ -204,7 +160,7 @@ def test_baselines_on_real_frames(realdata, tmp_path, capsys, dataset, sub, n, u
     res = json.loads((out / "metrics.json").read_text())
     assert res["num_images"] == n and res["units"] == units
     assert ("RMSE [mm]" in stdout) == (units == "kitti")
-    from prjax.config import base_config
+    from prjax.config import base_config, load_config_file
     cfg = ev.prepare_data_config(base_config(), dataset, str(realdata / sub))
     const = _gt_mean_rmse(cfg, n)                                # metres
     for m in ("classical", "nearest"):

@@ -17,15 +17,11 @@ import pytest
 
 from prjax import evaluate as ev
 from prjax import export as export_lib
-from test_evaluate import TINY, get_tiny_workdir
+from conftest import TINY
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 
 
-
-@pytest.fixture(scope="session")
-def tiny_workdir(tmp_path_factory):
-    return get_tiny_workdir(tmp_path_factory)
 
 
 def run_main(argv, capsys):

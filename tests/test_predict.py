@@ -17,15 +17,10 @@ import pytest
 
 from prjax import predict
 from prjax.data.io import read_depth_png
-from test_evaluate import get_tiny_workdir
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 H, W = 228, 304
 
-
-@pytest.fixture(scope="session")
-def tiny_workdir(tmp_path_factory):
-    return get_tiny_workdir(tmp_path_factory)
 
 
 def run_main(argv, capsys):

@@ -19,23 +19,16 @@ import jax
 
 from prjax import checkpoint as ckpt_lib
 from prjax import train as train_lib
-from prjax.config import base_config
+from prjax.config import base_config, load_config_file
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 
 
-def load_config(name: str):
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location(f"cfg_{name}", REPO / "configs" / f"{name}.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod.get_config()
 
 
 def small_config(**overrides):
     """synthetic_tiny shrunk for tests: 32x48 frames, 8 steps/epoch, 8 epochs = 64 steps."""
-    c = load_config("synthetic_tiny")
+    c = load_config_file("synthetic_tiny")
     c.data.height, c.data.width = 32, 48
     c.data.num_sparse = 40
     c.data.train_size = 32
@@ -260,7 +253,7 @@ def test_nan_guard_stops_and_keeps_last_good_checkpoint(base_run, tmp_path, monk
 # ------------------------------------------------------------------------- schedule
 def test_schedule_matches_paper():
     """lr 1e-3, x0.2 every 5 epochs, 20 epochs: 1e-3, 2e-4, 4e-5, 8e-6 (boundaries by hand)."""
-    c = load_config("nyu")
+    c = load_config_file("nyu")
     spe = 1500                                   # ~48K NYU frames / batch 32
     sched = train_lib.make_schedule(c.optim, spe, c.num_epochs)
     expected = {0: 1e-3, 5 * spe - 1: 1e-3, 5 * spe: 2e-4, 7 * spe: 2e-4, 10 * spe - 1: 2e-4,
@@ -296,9 +289,9 @@ def test_optimizer_is_torch_adam_with_l2():
 # ---------------------------------------------------------------------- validation
 def test_validate_config_accepts_shipped_configs(tmp_path):
     for name in ("synthetic_tiny", "synthetic", "synthetic_outdoor"):
-        train_lib.validate_config(load_config(name))
+        train_lib.validate_config(load_config_file(name))
     for name in ("nyu", "kitti"):
-        c = load_config(name)
+        c = load_config_file(name)
         c.data.path = str(tmp_path)
         train_lib.validate_config(c)
 
@@ -324,7 +317,7 @@ def test_validate_config_batch_split_and_paths(tmp_path):
     with pytest.raises(ValueError, match="cannot be split evenly over 2 device"):
         train_lib.validate_config(c, num_devices=2)
     train_lib.validate_config(small_config(batch_size=4), num_devices=2)
-    c = load_config("nyu")                       # no data.path
+    c = load_config_file("nyu")                       # no data.path
     with pytest.raises(ValueError, match="data.path is empty"):
         train_lib.validate_config(c)
     c.data.path = str(tmp_path / "missing")
