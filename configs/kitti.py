@@ -24,13 +24,8 @@ def get_config():
     c.model.plane_setup = "UR"
     c.model.min_depth = 0.1
     c.model.max_depth = 90.0
-    c.optim.lr = 1e-3
-    c.optim.b1 = 0.9
-    c.optim.b2 = 0.999
-    c.optim.weight_decay = 1e-6
-    c.optim.decay_factor = 0.2
-    c.optim.decay_every_epochs = 5
-    c.num_epochs = 20
+    # optimiser and schedule: the paper's, as in base_config() (Adam lr 1e-3, betas (0.9, 0.999),
+    # weight decay 1e-6, lr x0.2 every 5 epochs, 20 epochs); tests/test_configs.py checks them.
     c.batch_size = 8
     c.log_every_steps = 50
     c.checkpoint_every_steps = 2000
