@@ -26,6 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from prjax import config as config_lib
 from prjax import model as model_lib
 
 try:
@@ -55,13 +56,15 @@ def main(argv=None):
     ap.add_argument("--warmup", type=int, default=1)
     ap.add_argument("--dtype", choices=["float32", "bfloat16"], default="float32")
     ap.add_argument("--no-guided-filter", action="store_true")
+    ap.add_argument("--conv-impl", choices=["xla", "fast"], default=config_lib.base_config().model.conv_impl,
+                    help="config.model.conv_impl (default: the config's default)")
     a = ap.parse_args(argv)
     if a.iters < 1:
         ap.error("--iters must be >= 1")
 
     b, h, w, d = a.batch, a.height, a.width, a.planes
     net = model_lib.PRNet(num_planes=d, use_guided_filter=not a.no_guided_filter,
-                          dtype=model_lib.parse_dtype(a.dtype))
+                          dtype=model_lib.parse_dtype(a.dtype), conv_impl=a.conv_impl)
     k = jax.random.split(jax.random.PRNGKey(0), 6)
     rgb = jax.random.uniform(k[0], (b, h, w, 3))
     sparse = jnp.where(jax.random.uniform(k[1], (b, h, w, 1)) > 0.99,
@@ -121,7 +124,7 @@ def main(argv=None):
     pad = lambda n: -(-n // 32) * 32
     print(json.dumps({
         "framework": "prjax", "version": jax.__version__, "backend": jax.default_backend(),
-        "devices": jax.device_count(), "cpus": os.cpu_count(), "mode": a.mode, "dtype": a.dtype,
+        "devices": jax.device_count(), "cpus": os.cpu_count(), "mode": a.mode, "dtype": a.dtype, "conv_impl": a.conv_impl,
         "guided_filter": not a.no_guided_filter,
         "height": h, "width": w, "batch": b, "planes": d, "iters": a.iters, "warmup": a.warmup,
         "shapes": {"rgb": [b, h, w, 3], "sparse": [b, h, w, 1], "planes": [b, d], "network": [b, pad(h), pad(w)]},

@@ -61,7 +61,8 @@ def base_config() -> ml_collections.ConfigDict:
     c.model.gf_radius = 4
     c.model.gf_eps = 1e-2
     c.model.dtype = "float32"         # compute dtype: "float32" | "bfloat16" (params stay fp32)
-    c.model.conv_impl = "xla"         # strided convs: "xla" (nn.Conv) | "fast" (prjax.conv; bench/RESULTS.md)
+    c.model.conv_impl = "fast"        # strided convs: "fast" (prjax.conv, s2d input gradient) | "xla" (nn.Conv);
+                                      # the same function, ~0.9x train step time (bench/RESULTS.md)
 
     # --- loss (prjax/losses.py) ---
     c.loss = ml_collections.ConfigDict()

@@ -1,6 +1,7 @@
 """Box filter and channel-wise guided image filter (paper sec. 3.3, eq. 5; He et al. 2010).
 
-``box_filter`` is O(1) per pixel (separable cumulative sums) with exact
+``box_filter`` is O(r) per pixel (two separable window sums of width 2r + 1; for the
+paper's r = 4 cheaper on CPU than O(1) cumulative sums, see ``_box_sum_axis``) with exact
 normalisation at the borders: every output is the mean over the part of the
 ``(2r+1) x (2r+1)`` window that lies inside the image. The border counts come
 from ``jnp.arange`` (a few H + W numbers), never from filtering a constant
@@ -27,35 +28,29 @@ def _check_radius(radius):
 
 
 def _box_sum_axis(x, radius: int, axis: int):
-    """Sum over ``[i - r, i + r]`` clipped to ``[0, n-1]`` along ``axis`` (windowed cumsum)."""
-    n = x.shape[axis]
-    c = jnp.cumsum(x, axis=axis)
-    pad_shape = list(x.shape)
-    pad_shape[axis] = radius + 1
-    zeros = jnp.zeros(pad_shape, x.dtype)
-    last = jnp.take(c, jnp.array([n - 1]), axis=axis)
-    reps = [1] * x.ndim
-    reps[axis] = radius
-    tail = jnp.tile(last, reps)
-    # cp[j] = C(j - r - 1), with C(k) = 0 for k < 0 and C(k) = C(n-1) for k >= n
-    cp = jnp.concatenate([zeros, c, tail], axis=axis)
-    hi = [slice(None)] * x.ndim
-    lo = [slice(None)] * x.ndim
-    hi[axis] = slice(2 * radius + 1, 2 * radius + 1 + n)
-    lo[axis] = slice(0, n)
-    return cp[tuple(hi)] - cp[tuple(lo)]
+    """Sum over ``[i - r, i + r]`` clipped to ``[0, n-1]`` along ``axis``.
+
+    A ``lax.reduce_window`` sum of width 2r + 1 over the zero-padded line (2r + 1 adds per
+    output). Not ``jnp.cumsum``: XLA:CPU lowers a cumulative sum as a reduce-window as long
+    as the line, O(n) adds per output -- the guided filter at KITTI size (1216 x 352 x 64)
+    took ~20 s that way instead of ~2 s (bench/RESULTS.md). No cancellation either (no
+    running sums), so the lines need no centring.
+    """
+    win = [1] * x.ndim
+    win[axis] = 2 * radius + 1
+    pads = [(0, 0)] * x.ndim
+    pads[axis] = (radius, radius)
+    return jax.lax.reduce_window(x, np.zeros((), x.dtype), jax.lax.add, tuple(win), (1,) * x.ndim, pads)
 
 
 def _box_mean_axis(x, radius: int, axis: int):
     n = x.shape[axis]
-    # centre each line first: keeps the running sums small (float32 cancellation)
-    m = jnp.mean(x, axis=axis, keepdims=True)
-    s = _box_sum_axis(x - m, radius, axis)
+    s = _box_sum_axis(x, radius, axis)
     i = jnp.arange(n)
     count = (jnp.minimum(i + radius, n - 1) - jnp.maximum(i - radius, 0) + 1).astype(x.dtype)
     shape = [1] * x.ndim
     shape[axis] = n
-    return s / count.reshape(shape) + m
+    return s / count.reshape(shape)
 
 
 def box_filter(x, radius: int):

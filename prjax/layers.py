@@ -30,7 +30,36 @@ import flax.linen as nn
 import jax.numpy as jnp
 from jax import lax
 
+from prjax import conv as conv_lib
+
 Dtype = Any
+
+# config.model.conv_impl: how the strided convolutions (stem 7x7/2, the 3x3/2 first convs of
+# layers 2-4 and their 1x1/2 projections) are computed. Both give the same function (same
+# parameters, same values; gradients equal to float32 rounding, tests/test_layers.py):
+#   "xla"  flax's nn.Conv (lax.conv_general_dilated and its autodiff transpose);
+#   "fast" prjax.conv.Conv with its default formulation: XLA forward and weight gradient, the
+#          input gradient through the stride-1 space-to-depth rewrite (no dilated-input conv).
+CONV_IMPLS = ("xla", "fast")
+
+
+def check_conv_impl(conv_impl: str) -> str:
+    if conv_impl not in CONV_IMPLS:
+        raise ValueError(f"model.conv_impl must be one of {CONV_IMPLS}, got {conv_impl!r}")
+    return conv_impl
+
+
+def strided_conv(features: int, kernel_size: int, stride: int, padding, dtype, conv_impl: str, name: str):
+    """A bias-free conv module: nn.Conv, or prjax.conv.Conv when ``conv_impl == "fast"`` and stride > 1.
+
+    Same parameter tree ({"kernel": (k, k, Cin, features)}) either way.
+    """
+    check_conv_impl(conv_impl)
+    if conv_impl == "fast" and stride > 1:
+        return conv_lib.Conv(features, (kernel_size,) * 2, stride, padding=padding, use_bias=False, dtype=dtype,
+                             param_dtype=jnp.float32, kernel_init=conv_init, name=name)
+    return nn.Conv(features, (kernel_size,) * 2, (stride,) * 2, padding=padding, use_bias=False, dtype=dtype,
+                   param_dtype=jnp.float32, kernel_init=conv_init, name=name)
 
 # torch BatchNorm2d(momentum=0.1) keeps 0.9 of the old running statistics.
 BN_MOMENTUM = 0.9
@@ -111,13 +140,13 @@ class ConvBNReLU(nn.Module):
     stride: int = 1
     relu: bool = True
     dtype: Dtype = jnp.float32
+    conv_impl: str = "xla"
 
     @nn.compact
     def __call__(self, x, train: bool):
         p = self.kernel_size // 2
-        x = nn.Conv(self.features, (self.kernel_size,) * 2, (self.stride,) * 2, padding=((p, p), (p, p)),
-                    use_bias=False, dtype=self.dtype, param_dtype=jnp.float32, kernel_init=conv_init,
-                    name="conv")(x)
+        x = strided_conv(self.features, self.kernel_size, self.stride, ((p, p), (p, p)), self.dtype,
+                         self.conv_impl, "conv")(x)
         x = batch_norm(train, self.dtype, name="bn")(x)
         return nn.relu(x) if self.relu else x
 
@@ -139,14 +168,16 @@ class BasicBlock(nn.Module):
     features: int
     stride: int = 1
     dtype: Dtype = jnp.float32
+    conv_impl: str = "xla"
 
     @nn.compact
     def __call__(self, x, train: bool):
-        y = ConvBNReLU(self.features, 3, self.stride, dtype=self.dtype, name="conv1")(x, train)
+        y = ConvBNReLU(self.features, 3, self.stride, dtype=self.dtype, conv_impl=self.conv_impl,
+                       name="conv1")(x, train)
         y = ConvBNReLU(self.features, 3, 1, relu=False, dtype=self.dtype, name="conv2")(y, train)
         if self.stride != 1 or x.shape[-1] != self.features:
-            x = nn.Conv(self.features, (1, 1), (self.stride,) * 2, padding="VALID", use_bias=False,
-                        dtype=self.dtype, param_dtype=jnp.float32, kernel_init=conv_init, name="down_conv")(x)
+            x = strided_conv(self.features, 1, self.stride, ((0, 0), (0, 0)), self.dtype, self.conv_impl,
+                             "down_conv")(x)
             x = batch_norm(train, self.dtype, name="down_bn")(x)
         return nn.relu(y + x)
 
@@ -165,15 +196,18 @@ class ResNet18Encoder(nn.Module):
     widths: Sequence[int] = (64, 128, 256, 512)
     stem_features: int = 64
     dtype: Dtype = jnp.float32
+    conv_impl: str = "xla"
 
     @nn.compact
     def __call__(self, x, train: bool):
-        x0 = ConvBNReLU(self.stem_features, 7, 2, dtype=self.dtype, name="stem")(x, train)
+        x0 = ConvBNReLU(self.stem_features, 7, 2, dtype=self.dtype, conv_impl=self.conv_impl,
+                        name="stem")(x, train)
         feats = [x0]
         x = max_pool_3x3_s2(x0)
         for i, (n, w) in enumerate(zip(self.stage_sizes, self.widths)):
             for j in range(n):
                 stride = 2 if (i > 0 and j == 0) else 1
-                x = BasicBlock(w, stride, dtype=self.dtype, name=f"layer{i + 1}_{j}")(x, train)
+                x = BasicBlock(w, stride, dtype=self.dtype, conv_impl=self.conv_impl,
+                               name=f"layer{i + 1}_{j}")(x, train)
             feats.append(x)
         return feats

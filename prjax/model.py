@@ -24,6 +24,8 @@ real image and padding adds no fake measurement.
 
 Precision: ``dtype`` is the compute dtype of every conv/BN (params always float32);
 the heads are cast to float32 and the guided filter, softmax and depth run in float32.
+``conv_impl`` (config.model.conv_impl) selects how the encoder's strided convs are computed:
+"fast" (prjax.conv, default: ~0.9x train step time) or "xla" (nn.Conv); same function and parameters.
 """
 from __future__ import annotations
 
@@ -35,12 +37,14 @@ import jax.numpy as jnp
 from prjax import depth as depth_lib
 from prjax import guided_filter as gf_lib
 from prjax import pr
-from prjax.layers import ConvBNReLU, DeconvBNReLU, ResNet18Encoder, conv_init
+from prjax.layers import ConvBNReLU, DeconvBNReLU, ResNet18Encoder, check_conv_impl, conv_init
 
 OUTPUT_KEYS = ("depth", "logits", "refined_logits", "probabilities", "confidence", "plane_index", "residual")
 
 STRIDE = 32                                   # total down-sampling of the encoder
 DECODER_WIDTHS = (256, 128, 64, 64, 64)       # 1/16, 1/8, 1/4, 1/2, 1
+
+DEFAULT_CONV_IMPL = "fast"     # default of PRNet/RegressionNet and of configs without model.conv_impl (bench/RESULTS.md)
 
 _DTYPES = {"float32": jnp.float32, "bfloat16": jnp.bfloat16, "float16": jnp.float16}
 
@@ -116,6 +120,7 @@ class PRNet(nn.Module):
     gf_radius: int = 4
     gf_eps: float = 1e-2
     dtype: Any = jnp.float32
+    conv_impl: str = DEFAULT_CONV_IMPL  # strided convs: "xla" (nn.Conv) | "fast" (prjax.conv), see layers.py
 
     @nn.compact
     def __call__(self, rgb, sparse, planes, train: bool):
@@ -128,7 +133,7 @@ class PRNet(nn.Module):
             ConvBNReLU(8, dtype=self.dtype, name="plane_in")(mask_p, train),
             ConvBNReLU(8, dtype=self.dtype, name="residual_in")(res_p, train),
         ], axis=-1)
-        f0, f1, f2, f3, f4 = ResNet18Encoder(dtype=self.dtype, name="encoder")(x, train)
+        f0, f1, f2, f3, f4 = ResNet18Encoder(dtype=self.dtype, conv_impl=self.conv_impl, name="encoder")(x, train)
 
         raw_p, feat_p = Decoder(dtype=self.dtype, name="decoder_p")(f4, (f3, f2, f1, f0, None), train)
         _, feat_r = Decoder(dtype=self.dtype, name="decoder_r")(f4, tuple(raw_p), train)
@@ -165,6 +170,7 @@ class RegressionNet(nn.Module):
     ``planes`` is accepted for the common call signature and ignored.
     """
     dtype: Any = jnp.float32
+    conv_impl: str = DEFAULT_CONV_IMPL
 
     @nn.compact
     def __call__(self, rgb, sparse, planes=None, train: bool = False):
@@ -176,7 +182,7 @@ class RegressionNet(nn.Module):
             ConvBNReLU(16, dtype=self.dtype, name="depth_in")(
                 _pad(sparse.astype(jnp.float32), ph, pw, "constant"), train),
         ], axis=-1)
-        f0, f1, f2, f3, f4 = ResNet18Encoder(dtype=self.dtype, name="encoder")(x, train)
+        f0, f1, f2, f3, f4 = ResNet18Encoder(dtype=self.dtype, conv_impl=self.conv_impl, name="encoder")(x, train)
         _, feat = Decoder(dtype=self.dtype, name="decoder")(f4, (f3, f2, f1, f0, None), train)
         out = _conv(1, self.dtype, "head")(feat).astype(jnp.float32)[:, :h, :w]
         return {"depth": nn.softplus(out)}
@@ -192,12 +198,15 @@ def parse_dtype(name) -> Any:
 
 
 def build_model(model_config) -> nn.Module:
-    """The network described by ``config.model`` (name, num_planes, guided_filter, gf_radius, gf_eps, dtype)."""
+    """The network described by ``config.model`` (name, num_planes, guided_filter, gf_radius, gf_eps, dtype,
+    conv_impl)."""
     name = model_config.name
     dtype = parse_dtype(model_config.get("dtype", "float32"))
+    conv_impl = check_conv_impl(model_config.get("conv_impl", DEFAULT_CONV_IMPL))
     if name == "prnet":
         return PRNet(num_planes=int(model_config.num_planes), use_guided_filter=bool(model_config.guided_filter),
-                     gf_radius=int(model_config.gf_radius), gf_eps=float(model_config.gf_eps), dtype=dtype)
+                     gf_radius=int(model_config.gf_radius), gf_eps=float(model_config.gf_eps), dtype=dtype,
+                     conv_impl=conv_impl)
     if name == "regression":
-        return RegressionNet(dtype=dtype)
+        return RegressionNet(dtype=dtype, conv_impl=conv_impl)
     raise ValueError(f"model.name must be 'prnet' or 'regression', got {name!r}")

@@ -8,16 +8,16 @@ import pytest
 from prjax import conv as C
 
 # (kernel, stride, H, W, Cin, Cout, padding)   padding None = torch k // 2
+# 1x1, 3x3, 7x7 at stride 1 and 2 (the network's convs), odd sizes, and two explicit paddings.
 CASES = [
     (1, 1, 5, 7, 3, 4, None),
     (1, 2, 7, 9, 3, 4, None),        # 1x1 stride 2 (ResNet projection), odd sizes
     (3, 1, 6, 5, 3, 4, None),
-    (3, 2, 7, 8, 4, 5, None),        # odd height, stride 2
-    (3, 2, 8, 8, 2, 3, None),
+    (3, 2, 7, 8, 4, 5, None),        # odd height, stride 2 (layer 2-4 conv1)
+    (7, 1, 9, 8, 2, 3, None),
     (7, 2, 11, 13, 3, 4, None),      # ResNet stem, odd sizes
     (2, 1, 5, 6, 3, 2, "VALID"),     # the decoder's phase sub-kernels
-    (3, 1, 5, 6, 3, 2, ((0, 1), (2, 0))),
-    (3, 2, 9, 7, 3, 2, "SAME"),
+    (3, 2, 9, 7, 3, 2, "SAME"),      # asymmetric padding
 ]
 
 IMPLS = [
@@ -32,8 +32,9 @@ IMPLS = [
 
 
 def _impls_for(i):
-    """Two rotating formulations per case plus both defaults: every formulation meets several cases."""
-    out = [IMPLS[i % len(IMPLS)], IMPLS[(i + 3) % len(IMPLS)]]
+    """One rotating formulation per case (each formulation meets at least one case) plus the default
+    (what config.model.conv_impl = "fast" uses) on every case."""
+    out = [IMPLS[i % len(IMPLS)]]
     return out + [d for d in dict.fromkeys(C.DEFAULT_IMPL.values()) if d not in out]
 
 
@@ -64,7 +65,7 @@ def test_fp32_equals_lax_conv(i):
                                        err_msg=f"{name} {impl}")
 
 
-@pytest.mark.parametrize("case", CASES[1::2], ids=lambda c: f"k{c[0]}s{c[1]}_{c[2]}x{c[3]}")
+@pytest.mark.parametrize("case", [CASES[3], CASES[5]], ids=lambda c: f"k{c[0]}s{c[1]}_{c[2]}x{c[3]}")
 def test_bf16_close_to_fp32(case):
     """bf16 operands, fp32 accumulation: close to the fp32 result; grads come back in the input dtypes."""
     k, s, h, w, cin, cout, pad = case

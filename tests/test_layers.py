@@ -135,3 +135,53 @@ def test_max_pool_matches_torch_semantics():
     exp = np.array([[xn[max(0, 2 * i - 1):2 * i + 2, max(0, 2 * j - 1):2 * j + 2].max() for j in range(3)]
                     for i in range(3)])
     np.testing.assert_array_equal(np.asarray(y)[0, :, :, 0], exp)
+
+
+def _rel_close(a, b, rtol, name):
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    scale = max(np.abs(b).max(), 1e-30)
+    err = np.abs(a - b).max() / scale
+    print(f"{name}: max rel diff {err:.2e}")
+    assert err <= rtol, (name, err)
+
+
+def test_encoder_conv_impl_fast_equals_xla_value_and_gradient():
+    """config.model.conv_impl only changes how the strided convs are computed, not what.
+
+    Every conv the switch touches lives in the encoder (stem 7x7/2, layer2-4 3x3/2 conv1, their
+    1x1/2 down_conv), so the check runs on the whole encoder in training mode (BatchNorm on batch
+    statistics) rather than on the full PR-Net: the same coverage for a fraction of the compile
+    time, with one BasicBlock per stage (the second block of each stage has no strided conv).
+    Same parameter tree; features, batch statistics, and the gradients with respect to every
+    parameter and to the input equal to float32 rounding (1e-5 relative to each leaf's scale).
+    """
+    x = jax.random.normal(jax.random.PRNGKey(0), (2, 64, 64, 64))
+    encs = {ci: layers.ResNet18Encoder(stage_sizes=(1, 1, 1, 1), conv_impl=ci) for ci in layers.CONV_IMPLS}
+    v = encs["xla"].init(jax.random.PRNGKey(1), x, train=False)
+    v_fast = jax.eval_shape(lambda: encs["fast"].init(jax.random.PRNGKey(1), x, train=False))
+    assert jax.tree.map(jnp.shape, v) == jax.tree.map(jnp.shape, v_fast)
+    feats = jax.eval_shape(lambda: encs["xla"].apply(v, x, train=False))
+    ws = [jax.random.normal(jax.random.PRNGKey(10 + i), f.shape) for i, f in enumerate(feats)]
+
+    def run(enc):
+        def loss(params, x):
+            fs, upd = enc.apply({"params": params, "batch_stats": v["batch_stats"]}, x, train=True,
+                                mutable=["batch_stats"])
+            return sum(jnp.sum(f * w) for f, w in zip(fs, ws)), upd["batch_stats"]
+        return jax.jit(jax.value_and_grad(loss, argnums=(0, 1), has_aux=True))(v["params"], x)
+
+    (l_x, st_x), (gp_x, gx_x) = run(encs["xla"])
+    (l_f, st_f), (gp_f, gx_f) = run(encs["fast"])
+    _rel_close(l_f, l_x, 1e-5, "loss")
+    _rel_close(gx_f, gx_x, 1e-5, "d input")
+    for (path, a), b in zip(jax.tree_util.tree_leaves_with_path(gp_f), jax.tree.leaves(gp_x)):
+        _rel_close(a, b, 1e-5, jax.tree_util.keystr(path))
+    for a, b in zip(jax.tree.leaves(st_f), jax.tree.leaves(st_x)):
+        _rel_close(a, b, 1e-5, "batch_stats")
+    # the switch really swapped the strided convs (and only those)
+    from prjax import conv as conv_lib
+    assert isinstance(layers.strided_conv(8, 3, 2, ((1, 1), (1, 1)), jnp.float32, "fast", "c"), conv_lib.Conv)
+    assert isinstance(layers.strided_conv(8, 3, 1, ((1, 1), (1, 1)), jnp.float32, "fast", "c"), nn.Conv)
+    assert isinstance(layers.strided_conv(8, 7, 2, ((3, 3), (3, 3)), jnp.float32, "xla", "c"), nn.Conv)
+    with pytest.raises(ValueError, match="conv_impl"):
+        layers.check_conv_impl("winograd")

@@ -108,6 +108,32 @@ def test_build_model_reads_config():
         model_lib.build_model(mc)
 
 
+def test_build_model_conv_impl_same_parameters():
+    """config.model.conv_impl reaches the encoder; both choices have the same parameter tree.
+
+    Equality of values and gradients is tested on the encoder (where every switched conv is):
+    tests/test_layers.py::test_encoder_conv_impl_fast_equals_xla_value_and_gradient.
+    """
+    c = config_lib.base_config()
+    assert c.model.conv_impl in ("xla", "fast")
+    trees = {}
+    for ci in ("xla", "fast"):
+        mc = ml_collections.ConfigDict(c.model.to_dict())
+        mc.conv_impl = ci
+        m = model_lib.build_model(mc)
+        assert m.conv_impl == ci
+        trees[ci] = jax.tree.map(lambda x: (x.shape, x.dtype), abstract_init(m, 1, 64, 64, 8)[0])
+        mc.name = "regression"
+        assert model_lib.build_model(mc).conv_impl == ci
+    assert trees["xla"] == trees["fast"]
+    mc = ml_collections.ConfigDict(c.model.to_dict())
+    del mc["conv_impl"]                                   # configs saved before the field existed
+    assert model_lib.build_model(mc).conv_impl == model_lib.DEFAULT_CONV_IMPL
+    mc.conv_impl = "winograd"
+    with pytest.raises(ValueError, match="conv_impl"):
+        model_lib.build_model(mc)
+
+
 def test_shape_errors():
     net = model_lib.PRNet(8)
     with pytest.raises(ValueError, match="num_planes"):
