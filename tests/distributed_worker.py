@@ -40,6 +40,7 @@ import numpy as np  # noqa: E402
 
 from prjax import train  # noqa: E402
 from prjax.config import base_config  # noqa: E402
+from small_net import use_small_model  # noqa: E402
 
 
 def tiny_config(max_steps: int, parallel: str):
@@ -63,29 +64,6 @@ def tiny_config(max_steps: int, parallel: str):
     return c
 
 
-def use_small_model():
-    import flax.linen as nn
-    import jax.numpy as jnp
-
-    from prjax import depth, pr
-    from prjax import model as model_lib
-
-    class SmallNet(nn.Module):
-        """PR-Net's interface and outputs with a 2-conv body and BatchNorm (compiles in seconds)."""
-        num_planes: int
-
-        @nn.compact
-        def __call__(self, rgb, sparse, planes, train):
-            mask, res = pr.sparse_to_inputs(sparse, planes)
-            x = jnp.concatenate([rgb, mask, res], -1)
-            x = nn.Conv(8, (3, 3), use_bias=False)(x)
-            x = nn.relu(nn.BatchNorm(use_running_average=not train, momentum=0.9)(x))
-            logits = nn.Conv(self.num_planes, (3, 3))(x)
-            r = 0.5 * jnp.tanh(nn.Conv(1, (3, 3))(x))
-            d = depth.predict_depth(logits, r, planes)
-            return dict(d, logits=logits, refined_logits=logits, residual=r)
-
-    model_lib.build_model = lambda mc: SmallNet(int(mc.num_planes))
 
 
 class ConcatShards:

@@ -354,21 +354,8 @@ TWO_DEVICE_SCRIPT = textwrap.dedent(r'''
     sys.path.insert(0, sys.argv[2])
     from test_train import small_config
 
-    class SmallNet(nn.Module):
-        """PR-Net's interface and outputs with a 2-conv body and BatchNorm (compiles in seconds)."""
-        num_planes: int
-
-        @nn.compact
-        def __call__(self, rgb, sparse, planes, train):
-            mask, res = pr.sparse_to_inputs(sparse, planes)
-            x = jnp.concatenate([rgb, mask, res], -1)
-            x = nn.relu(nn.BatchNorm(use_running_average=not train, momentum=0.9)(nn.Conv(8, (3, 3), use_bias=False)(x)))
-            logits = nn.Conv(self.num_planes, (3, 3))(x)
-            r = 0.5 * jnp.tanh(nn.Conv(1, (3, 3))(x))
-            d = depth.predict_depth(logits, r, planes)
-            return dict(d, logits=logits, refined_logits=logits, residual=r)
-
-    model_lib.build_model = lambda mc: SmallNet(int(mc.num_planes))
+    from small_net import use_small_model
+    use_small_model()          # the 2-conv + BatchNorm stand-in with PR-Net's interface
     cfg = small_config(**{"data.height": 32, "data.width": 32})
     ds = pipeline.make_dataset(cfg.data, "train", 0)
     batch = pipeline.stack_samples([ds.get(i) for i in range(4)])
