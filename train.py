@@ -22,7 +22,6 @@ _PROCESS_ID work too.)
 Outputs in the workdir: config.json, train.jsonl, val.jsonl, checkpoints/,
 best/, plots/*.png, samples/*.png.
 """
-import os
 import pathlib
 import sys
 
@@ -87,10 +86,8 @@ def main(argv):
     import logging
     import jax
     logging.getLogger("jax._src.xla_bridge").setLevel(logging.WARNING)  # "no TPU" notices
-    # Compiling the full network takes tens of seconds on CPU; keep the result across runs.
-    jax.config.update("jax_compilation_cache_dir",
-                      os.environ.get("PRJAX_JAX_CACHE", str(REPO / ".jax_cache")))
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    import prjax
+    prjax.enable_compilation_cache()
 
     from prjax import checkpoint, train
     _apply_distributed_flags(FLAGS.config)

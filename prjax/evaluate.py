@@ -59,6 +59,7 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
+from prjax import enable_compilation_cache
 from prjax.config import load_config_file
 
 __all__ = [
@@ -732,16 +733,6 @@ def split_config_overrides(argv: Sequence[str]) -> tuple[list[str], list[str]]:
     return rest, overrides
 
 
-def setup_jax_cache() -> None:
-    """Keep compiled networks across runs (tens of seconds on CPU), as train.py does."""
-    import jax  # noqa: PLC0415
-
-    repo = pathlib.Path(__file__).resolve().parents[1]
-    if not jax.config.jax_compilation_cache_dir:
-        jax.config.update("jax_compilation_cache_dir", os.environ.get("PRJAX_JAX_CACHE", str(repo / ".jax_cache")))
-        jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
-
-
 def run_cli(body: Callable[[], int | None], traceback: bool) -> int:
     """Run ``body``; bad input (PRJaxError, DataError, other ValueError, OSError) -> stderr + exit 2."""
     try:
@@ -792,7 +783,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         args = build_parser().parse_args(rest)
         if not args.baselines_only and not args.checkpoint:
             raise PRJaxError("--checkpoint is required (or --baselines_only for the learning-free baselines)")
-        setup_jax_cache()
+        enable_compilation_cache()
         ck = None
         if not args.baselines_only:
             ck = checkpoint_and_config(args.checkpoint, args.config, overrides, args.which)

@@ -39,7 +39,8 @@ from typing import Sequence
 
 import numpy as np
 
-from prjax.evaluate import (PRJaxError, checkpoint_and_config, inference_fn, run_cli, setup_jax_cache,
+from prjax import enable_compilation_cache
+from prjax.evaluate import (PRJaxError, checkpoint_and_config, inference_fn, run_cli,
                             split_config_overrides)
 
 __all__ = ["match_frames", "predict_frames", "main"]
@@ -229,7 +230,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         rest, overrides = split_config_overrides(argv)
         args = build_parser().parse_args(rest)
         frames = match_frames(args.rgb, args.sparse, args.gt)
-        setup_jax_cache()
+        enable_compilation_cache()
         ck = checkpoint_and_config(args.checkpoint, args.config, overrides, args.which)
         predict_frames(ck, frames, args.out, depth_scale=args.depth_scale, kitti_submission=args.kitti_submission,
                        panels=not args.no_panels, verbose=not args.quiet)

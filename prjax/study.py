@@ -55,6 +55,7 @@ from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
 
+from prjax import enable_compilation_cache
 from prjax.config import load_config_module
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
@@ -203,16 +204,6 @@ def config_dict(cfg) -> dict:
 
 
 # ============================================================================ running
-def setup_jax_cache() -> None:
-    """Persistent compilation cache in <repo>/.jax_cache (as tests/conftest.py): the seeds after the
-    first, and re-runs, load the compiled steps instead of compiling them again."""
-    import jax  # noqa: PLC0415
-
-    if not jax.config.jax_compilation_cache_dir:
-        jax.config.update("jax_compilation_cache_dir", os.environ.get("PRJAX_JAX_CACHE", str(REPO / ".jax_cache")))
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
-
-
 QUICK_XLA_FLAGS = "--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"
 
 
@@ -973,7 +964,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     report = pathlib.Path(args.report).expanduser().resolve()
     img_dir = report.parent / IMAGE_DIR_NAME
     img_dir.mkdir(parents=True, exist_ok=True)
-    setup_jax_cache()
+    enable_compilation_cache()
 
     def say(*a):
         print(*a, flush=True)

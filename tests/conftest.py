@@ -5,10 +5,10 @@ import pathlib
 import jax
 import pytest
 
+import prjax
+
 REPO = pathlib.Path(__file__).resolve().parents[1]
-_CACHE = os.environ.get("PRJAX_JAX_CACHE", str(REPO / ".jax_cache"))
-jax.config.update("jax_compilation_cache_dir", _CACHE)
-jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+prjax.enable_compilation_cache()  # $PRJAX_JAX_CACHE or <repo>/.jax_cache
 jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 
 # The real frames live beside the repository (never copied into it).
