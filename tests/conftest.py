@@ -54,3 +54,13 @@ def tiny_workdir(tmp_path_factory):
     wd = tmp_path_factory.mktemp("tiny_prnet")
     train_lib.train_and_evaluate(tiny_config(), str(wd))
     return wd
+
+
+def call_main(main, argv, capsys):
+    """A command line's ``main(argv)`` in-process -> (exit code, stdout, stderr)."""
+    try:
+        code = main([str(a) for a in argv])
+    except SystemExit as e:
+        code = e.code
+    out = capsys.readouterr()
+    return code, out.out, out.err

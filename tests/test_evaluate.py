@@ -17,19 +17,13 @@ import sys
 import numpy as np
 import pytest
 
-from conftest import tiny_config
+from conftest import tiny_config, call_main
 
 from prjax import evaluate as ev
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 def run_main(argv, capsys):
-    """prjax.evaluate.main in-process -> (exit code, stdout, stderr)."""
-    try:
-        code = ev.main(list(argv))
-    except SystemExit as e:
-        code = e.code
-    out = capsys.readouterr()
-    return code, out.out, out.err
+    return call_main(ev.main, argv, capsys)
 
 
 def metric_rows(result):

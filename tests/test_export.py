@@ -17,7 +17,7 @@ import pytest
 
 from prjax import evaluate as ev
 from prjax import export as export_lib
-from conftest import TINY
+from conftest import TINY, call_main
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 
@@ -25,12 +25,7 @@ REPO = pathlib.Path(__file__).resolve().parents[1]
 
 
 def run_main(argv, capsys):
-    try:
-        code = export_lib.main([str(a) for a in argv])
-    except SystemExit as e:
-        code = e.code
-    out = capsys.readouterr()
-    return code, out.out, out.err
+    return call_main(export_lib.main, argv, capsys)
 
 
 def inputs(b, h, w, seed=0):

@@ -15,6 +15,8 @@ import cv2
 import numpy as np
 import pytest
 
+from conftest import call_main
+
 from prjax import predict
 from prjax.data.io import read_depth_png
 
@@ -24,12 +26,7 @@ H, W = 228, 304
 
 
 def run_main(argv, capsys):
-    try:
-        code = predict.main([str(a) for a in argv])
-    except SystemExit as e:
-        code = e.code
-    out = capsys.readouterr()
-    return code, out.out, out.err
+    return call_main(predict.main, argv, capsys)
 
 
 def write_png16(path, depth_m, scale=256.0):
