@@ -4,8 +4,8 @@
     -> one JSON line: {"framework": "prjax", "mode": ..., "median_s": ..., "compile_s": ..., ...}
 
 train: one jit-compiled step = forward (BatchNorm in training mode), prjax.losses.pr_loss,
-backward, optax Adam (lr 1e-3, betas 0.9/0.999) with weight decay 1e-6 added to the
-gradient first (torch.optim.Adam's ``weight_decay``). infer: the forward pass in eval
+backward, prjax.train.make_optimizer (Adam lr 1e-3, betas 0.9/0.999, weight decay 1e-6
+added to the gradient first, as torch.optim.Adam's ``weight_decay``). infer: the forward pass in eval
 mode. Random inputs like the torch reference: rgb U[0,1), ~1 % sparse points, plane
 depths linspace(0.5, 10, D), gt U[0,10). The model pads H, W to a multiple of 32 inside
 (the network itself runs at the same padded size as the reference); the guided filter,
@@ -28,21 +28,8 @@ import optax
 
 from prjax import config as config_lib
 from prjax import model as model_lib
-
-try:
-    from prjax.losses import pr_loss
-except ImportError:                                   # pragma: no cover - stand-in until losses.py lands
-    pr_loss = None
-
-
-def _stand_in_loss(outputs, gt, planes, *, num_planes):
-    # TODO: only used when prjax.losses is missing; L1 depth + CE(refined) placeholder.
-    valid = (gt > 0).astype(jnp.float32)
-    n = jnp.maximum(valid.sum(), 1.0)
-    l1 = jnp.sum(jnp.abs(outputs["depth"] - gt) * valid) / n
-    logp = jax.nn.log_softmax(outputs["refined_logits"], -1)
-    ce = -jnp.sum(logp[..., :1] * valid) / n
-    return l1 + ce, {}
+from prjax import train as train_lib
+from prjax.losses import pr_loss
 
 
 def main(argv=None):
@@ -75,8 +62,8 @@ def main(argv=None):
     variables = jax.jit(lambda key: net.init(key, rgb, sparse, planes, train=False))(k[4])
     params, batch_stats = variables["params"], variables["batch_stats"]
     n_params = int(sum(np.prod(p.shape) for p in jax.tree.leaves(params)))
-    tx = optax.chain(optax.add_decayed_weights(1e-6), optax.adam(1e-3, b1=0.9, b2=0.999))
-    loss_fn = pr_loss if pr_loss is not None else _stand_in_loss
+    optim = config_lib.base_config().optim            # lr 1e-3, weight decay 1e-6, betas (0.9, 0.999)
+    tx = train_lib.make_optimizer(optim, optax.constant_schedule(float(optim.lr)))
 
     if a.mode == "train":
         opt_state = tx.init(params)
@@ -85,7 +72,7 @@ def main(argv=None):
             def f(p):
                 out, upd = net.apply({"params": p, "batch_stats": batch_stats}, rgb, sparse, planes,
                                      train=True, mutable=["batch_stats"])
-                loss, _ = loss_fn(out, gt, planes, num_planes=d)
+                loss, _ = pr_loss(out, gt, planes, num_planes=d)
                 return loss, upd["batch_stats"]
             (loss, new_stats), grads = jax.value_and_grad(f, has_aux=True)(params)
             updates, opt_state = tx.update(grads, opt_state, params)
@@ -128,7 +115,7 @@ def main(argv=None):
         "guided_filter": not a.no_guided_filter,
         "height": h, "width": w, "batch": b, "planes": d, "iters": a.iters, "warmup": a.warmup,
         "shapes": {"rgb": [b, h, w, 3], "sparse": [b, h, w, 1], "planes": [b, d], "network": [b, pad(h), pad(w)]},
-        "params": n_params, "loss": "prjax.losses.pr_loss" if pr_loss is not None else "stand-in",
+        "params": n_params, "loss": "prjax.losses.pr_loss",
         "compile_s": compile_s, "median_s": statistics.median(times), "min_s": min(times),
     }))
     sys.stdout.flush()

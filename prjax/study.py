@@ -790,7 +790,7 @@ def real_verdict(s: dict) -> str:
 
 def write_report(path, *, summary, comparisons, settings_text: list[str], command: str, wall_seconds: float,
                  images: Mapping[str, str], real: Sequence[dict] | None, real_note: str | None,
-                 failures: Sequence[dict] = (), quick: bool = False, per_run_seconds: float | None = None,
+                 failures: Sequence[dict] = (), quick: bool = False, run_seconds: Sequence[float] = (),
                  train_size: str = "small") -> pathlib.Path:
     """Render STUDY.md from the aggregated numbers (pure: no training, no JAX)."""
     path = pathlib.Path(path)
@@ -802,9 +802,10 @@ def write_report(path, *, summary, comparisons, settings_text: list[str], comman
         "Written by `prjax/study.py`; do not edit by hand - re-run the command below.",
         "",
         f"- command: `{command}`",
-        f"- wall time: {_fmt_secs(wall_seconds)}"
-        + (f" (mean {_fmt_secs(per_run_seconds)} per trained run incl. compilation and scoring)"
-           if per_run_seconds else ""),
+        f"- wall time of this invocation: {_fmt_secs(wall_seconds)}"
+        + (f"; the {len(run_seconds)} trained runs took {_fmt_secs(sum(run_seconds))} in total (mean "
+           f"{_fmt_secs(float(np.mean(run_seconds)))} per run incl. compilation and scoring; a reused run "
+           "counts the time it took when it was trained)" if len(run_seconds) else ""),
         f"- date: {datetime.datetime.now().strftime('%Y-%m-%d %H:%M')}; host: {platform.node()}, "
         f"{os.cpu_count()} CPU(s), {_backend()}; git: {_git_rev()}",
         "",
@@ -1061,11 +1062,10 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     wall = time.time() - t_start
     ok_runs = [r for k in trained for r in results[k] if "error" not in r and "seconds" in r]
-    per_run = float(np.mean([r["seconds"] for r in ok_runs])) if ok_runs else None
     path = write_report(report, summary=summary, comparisons=comparisons,
                         settings_text=settings_lines(base, settings, seeds, keys, args.quick), command=command,
                         wall_seconds=wall, images=images, real=real, real_note=real_note, failures=failures,
-                        quick=args.quick, per_run_seconds=per_run,
+                        quick=args.quick, run_seconds=[r["seconds"] for r in ok_runs],
                         train_size=f"{base.data.width}x{base.data.height}")
     (out / "study.json").write_text(json.dumps(
         {"command": command, "wall_seconds": wall, "summary": summary, "comparisons": comparisons,

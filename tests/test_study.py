@@ -123,10 +123,11 @@ def test_report_from_fake_results(tmp_path):
         tmp_path / "STUDY.md", summary=s, comparisons=rows,
         settings_text=study.settings_lines(base, settings, [0, 1, 2], [v.key for v in study.VARIANTS], False),
         command="python -m prjax.study", wall_seconds=3725.0, images={"rmse": "study/rmse_per_variant.png"},
-        real=real, real_note=None)
+        real=real, real_note=None, run_seconds=[100.0, 200.0])
     text = report.read_text()
     _check_report_structure(text, tmp_path, [v.key for v in study.VARIANTS], real_expected=True)
     assert "1h02m05s" in text
+    assert "the 2 trained runs took 5m00s in total (mean 2m30s per run" in text
     assert "0.104" in text and "0.122" in text           # the paper's numbers are in the table
     assert "worse than the classical fill" in text and "SIMULATED" in text
     assert "UR planes better than UA" in text
@@ -156,7 +157,7 @@ def _check_report_structure(text: str, root: pathlib.Path, variant_keys, real_ex
                     "## Which of the paper's directions hold on this data", "## Plots", "## Sample predictions",
                     "## Real frames", "## Reproduce"):
         assert section in text, section
-    assert "- command: `" in text and "- wall time: " in text
+    assert "- command: `" in text and "- wall time of this invocation: " in text
     rows = _table_rows(text, "| variant |")
     labels = [r.split("|")[1].strip() for r in rows]
     assert labels == [study.VARIANT_BY_KEY[k].label for k in variant_keys]
