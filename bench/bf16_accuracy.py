@@ -15,11 +15,12 @@ study's folder and their config is unchanged) and ``<out>/runs/full_bf16/seed<k>
 
 The goal (issue 7): |mean RMSE(bf16) - mean RMSE(fp32)| <= 2 % of mean RMSE(fp32).
 Also printed: the seed-to-seed spread of fp32 alone, the yardstick for whether a
-difference means anything, and the seconds per training step of each.
+difference means anything, and each run's training seconds per step (compilation included).
 """
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import pathlib
 import sys
@@ -37,7 +38,7 @@ def _summary(recs):
     rmse = [r["metrics"]["rmse"] for r in recs]
     return {"rmse_per_seed": rmse, "rmse_mean": float(np.mean(rmse)),
             "rmse_std": float(np.std(rmse, ddof=1)) if len(rmse) > 1 else None,
-            "train_s_per_step": float(np.mean([r["train_seconds"] / r["steps"] for r in recs
+            "train_s_per_step_incl_compile": float(np.mean([r["train_seconds"] / r["steps"] for r in recs
                                                 if r.get("train_seconds") and r.get("steps")] or [np.nan]))}
 
 
@@ -57,7 +58,8 @@ def main(argv=None) -> int:
     recs = {"fp32": [], "bf16": []}
     for seed in seeds:
         for name, variant in (("fp32", study.VARIANT_BY_KEY["full"]), ("bf16", BF16)):
-            rec = study.run_variant_seed(variant, seed, base, settings, out, keep_checkpoint=False, say=say)
+            with contextlib.redirect_stdout(sys.stderr):      # training logs; stdout is the JSON line
+                rec = study.run_variant_seed(variant, seed, base, settings, out, keep_checkpoint=False, say=say)
             if "error" in rec:
                 raise SystemExit(f"{name} seed {seed} failed: {rec['error']}")
             recs[name].append(rec)
