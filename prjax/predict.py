@@ -172,6 +172,11 @@ def predict_frames(ck, frames, out_dir, *, depth_scale: float = 256.0, kitti_sub
                "depth_min": float(depth.min()), "depth_max": float(depth.max())}
         if depth.max() > 65535 / 256.0:
             say(f"warning: {name}: depth up to {depth.max():.1f} m is clipped to 255.996 m in the 16-bit PNG")
+        if (nonpos := int((depth <= 0).sum())):
+            rec["nonpositive_pixels"] = nonpos
+            say(f"warning: {name}: {nonpos} pixel(s) have predicted depth <= 0 (down to {depth.min():.2f} m: "
+                "the network reads out below its nearest plane - is the input far outside its training range?); "
+                "they are 0 (= invalid) in the 16-bit PNG")
         viz.save_depth_png16(out / f"{name}.png", depth)
         if not kitti_submission:
             np.save(out / f"{name}.npy", depth)
