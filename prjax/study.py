@@ -1,7 +1,8 @@
 """The ablation study of PR-Net on the embedded synthetic data, written up as STUDY.md.
 
     python -m prjax.study                      # full study: 10 trained variants x 3 seeds + baselines
-    python -m prjax.study --quick              # CI-size smoke run (1 seed, a few steps, tiny images)
+    python -m prjax.study --quick              # CI-size smoke run (1 seed, a few steps, tiny images),
+                                               # report in study_out/quick/STUDY.md
     python -m prjax.study --variants full,UA,regression --seeds 0,1
     python -m prjax.study --out study_out --report STUDY.md
 
@@ -845,10 +846,11 @@ def write_report(path, *, summary, comparisons, settings_text: list[str], comman
         lines += ["", f"In short: {n_hold} of {len(comparisons)} directions hold in the mean, from a single seed "
                   "(no spread, so none of them can be told apart from seed noise).", ""]
     elif comparisons:
+        n_rest = len(comparisons) - n_sig - n_rev
         lines += ["", f"In short: {n_hold} of {len(comparisons)} directions hold in the mean, {n_sig} of them by "
-                  f"more than the spread; {n_rev} are reversed by more than the spread; the other "
-                  f"{len(comparisons) - n_sig - n_rev} differences are within the seed-to-seed spread of this "
-                  "budget.", ""]
+                  f"more than the spread; {n_rev} {'is' if n_rev == 1 else 'are'} reversed by more than the "
+                  f"spread; the other {n_rest} difference{'' if n_rest == 1 else 's'} "
+                  f"{'is' if n_rest == 1 else 'are'} within the seed-to-seed spread of this budget.", ""]
     lines += ["## Plots", ""]
     if "rmse" in images:
         lines += [f"![RMSE per variant]({images['rmse']})", "",
@@ -931,9 +933,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seeds", default=None, help="comma-separated seeds (default 0,1,2; --quick: 0)")
     p.add_argument("--steps", type=int, default=0,
                    help="training steps per run (default: configs/study.py's; rounded to whole epochs)")
-    p.add_argument("--out", default="study_out", help="artefact folder (run work directories, study.json)")
-    p.add_argument("--report", default=str(REPO / "STUDY.md"),
-                   help="path of the report; its images go to a 'study/' folder beside it")
+    p.add_argument("--out", default=None,
+                   help="artefact folder (run work directories, study.json); default study_out, "
+                        "--quick: study_out/quick (so a smoke run never replaces the runs of a full one)")
+    p.add_argument("--report", default=None,
+                   help="path of the report, its images go to a 'study/' folder beside it; default "
+                        "STUDY.md in the repository, --quick: <out>/STUDY.md (the committed report stays)")
     p.add_argument("--realdata", default=str(DEFAULT_REALDATA), help="folder of the real frames")
     p.add_argument("--no_real", action="store_true", help="skip the real-frame section")
     p.add_argument("--real_max_images", type=int, default=0, help="real frames per set (0 = all)")
@@ -943,6 +948,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--keep_checkpoints", action="store_true",
                    help="keep every run's checkpoints (default: only the first seed's full and regression)")
     return p
+
+
+def output_paths(out: str | None, report: str | None, *, quick: bool) -> tuple[pathlib.Path, pathlib.Path]:
+    """The artefact folder and the report path; a --quick run defaults to its own folder and report."""
+    out_p = pathlib.Path(out or ("study_out/quick" if quick else "study_out")).expanduser().resolve()
+    report_p = pathlib.Path(report) if report else (out_p / "STUDY.md" if quick else REPO / "STUDY.md")
+    return out_p, report_p.expanduser().resolve()
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -960,9 +972,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     settings.seeds = tuple(seeds)
     if args.steps:   # keep the schedule's shape: the epochs stay, each gets steps / num_epochs batches
         base.data.train_size = max(1, int(args.steps) // int(base.num_epochs)) * int(base.batch_size)
-    out = pathlib.Path(args.out).expanduser().resolve()
+    out, report = output_paths(args.out, args.report, quick=args.quick)
     out.mkdir(parents=True, exist_ok=True)
-    report = pathlib.Path(args.report).expanduser().resolve()
     img_dir = report.parent / IMAGE_DIR_NAME
     img_dir.mkdir(parents=True, exist_ok=True)
     enable_compilation_cache()

@@ -47,6 +47,14 @@ def test_parse_variants_and_seeds():
         study.parse_seeds("1,1", (0,))
 
 
+def test_a_quick_run_does_not_overwrite_the_full_study(tmp_path):
+    out, report = study.output_paths(None, None, quick=False)
+    assert report == study.REPO / "STUDY.md" and out.name == "study_out"
+    qout, qreport = study.output_paths(None, None, quick=True)
+    assert qout != out and qreport != report and qreport.parent == qout
+    assert study.output_paths(str(tmp_path), str(tmp_path / "R.md"), quick=True) == (tmp_path, tmp_path / "R.md")
+
+
 def test_every_ablation_row_of_the_paper_is_a_variant():
     paper = {"UA": 0.113, "DR": 0.114, "DA": 0.117, "D4": 0.111, "D16": 0.105, "D32": 0.106,
              "no_gf": 0.105, "no_conf": 0.122, "full": 0.104}
