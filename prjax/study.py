@@ -460,24 +460,11 @@ def plot_rmse(summary: Mapping[str, dict], path) -> pathlib.Path:
     return p
 
 
-def _read_jsonl(path) -> list[dict]:
-    p = pathlib.Path(path)
-    if not p.is_file():
-        return []
-    out = []
-    for line in p.read_text().splitlines():
-        line = line.strip()
-        if line:
-            try:
-                out.append(json.loads(line))
-            except json.JSONDecodeError:
-                pass
-    return out
-
-
 def plot_training_curves(run_dirs: Mapping[str, Sequence], path) -> pathlib.Path:
     """Training loss (each variant's own objective) and train depth L1 vs step, mean over seeds."""
     import matplotlib  # noqa: PLC0415
+
+    from prjax.train import read_jsonl  # noqa: PLC0415
 
     fig = _figure(12.5, 4.0)
     axes = [fig.add_subplot(1, 2, i + 1) for i in range(2)]
@@ -487,7 +474,7 @@ def plot_training_curves(run_dirs: Mapping[str, Sequence], path) -> pathlib.Path
         for ax, metric in zip(axes, ("loss", "depth_l1")):
             curves = []
             for d in dirs:
-                recs = [r for r in _read_jsonl(pathlib.Path(d) / "train.jsonl") if metric in r and "step" in r]
+                recs = [r for r in read_jsonl(pathlib.Path(d) / "train.jsonl") if metric in r and "step" in r]
                 if recs:
                     curves.append({int(r["step"]): float(r[metric]) for r in recs})
             if not curves:

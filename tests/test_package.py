@@ -1,5 +1,6 @@
 """prjax/__init__.py: the XLA:CPU flag defaults set at import."""
 import importlib.metadata
+import os
 
 import jax
 import jax.numpy as jnp
@@ -35,8 +36,7 @@ def test_opt_out_and_untested_jaxlib(monkeypatch):
 
 @pytest.mark.skipif(jax.default_backend() != "cpu", reason="XLA:CPU flags")
 def test_the_default_is_in_effect_in_this_process():
-    import os
-    if NAME not in os.environ.get("XLA_FLAGS", "") or FLAG not in os.environ["XLA_FLAGS"]:
+    if FLAG not in os.environ.get("XLA_FLAGS", "").split():
         pytest.skip(f"XLA_FLAGS of this process do not carry prjax's default: {os.environ.get('XLA_FLAGS')!r}")
     x, k = jnp.ones((1, 8, 8, 4)), jnp.ones((3, 3, 4, 4))
     f = jax.jit(lambda x, k: jax.lax.conv_general_dilated(x, k, (1, 1), "SAME",

@@ -60,30 +60,6 @@ def nyu_frames(realdata, tmp_path_factory):
     return root
 
 
-def test_nonpositive_depth_is_reported(tiny_workdir, small_frame, tmp_path, capsys, monkeypatch):
-    real_fn = predict.inference_fn
-
-    def shifted_fn(model_config):            # the network, with its top row read out 1 km too close
-        fn = real_fn(model_config)
-
-        def f(variables, rgb, sparse):
-            res = dict(fn(variables, rgb, sparse))
-            res["depth"] = res["depth"].at[:, 0].add(-1000.0)
-            return res
-        return f
-
-    monkeypatch.setattr(predict, "inference_fn", shifted_fn)
-    out = tmp_path / "o"
-    code, stdout, err = run_main(["--checkpoint", tiny_workdir, "--rgb", small_frame / "rgb.png",
-                                  "--sparse", small_frame / "sparse.png", "--out", out], capsys)
-    assert code == 0, err
-    assert "50 pixel(s) have predicted depth <= 0" in stdout + err
-    rec = json.loads((out / "predictions.json").read_text())["frames"][0]
-    assert rec["nonpositive_pixels"] == 50
-    png = cv2.imread(str(out / "rgb.png"), cv2.IMREAD_UNCHANGED)
-    assert (png[0] == 0).all() and (png[1:] > 0).all()          # 0 = invalid in the KITTI format
-
-
 @pytest.fixture(scope="session")
 def kitti_frames(realdata, tmp_path_factory):
     """The KITTI selected-validation frames, bottom-centre 304x228 window, official file names."""
@@ -173,6 +149,30 @@ def small_frame(tmp_path):
     sp[::7, ::7] = 2.0
     write_png16(root / "sparse.png", sp)
     return root
+
+
+def test_nonpositive_depth_is_reported(tiny_workdir, small_frame, tmp_path, capsys, monkeypatch):
+    real_fn = predict.inference_fn
+
+    def shifted_fn(model_config):            # the network, with its top row read out 1 km too close
+        fn = real_fn(model_config)
+
+        def f(variables, rgb, sparse):
+            res = dict(fn(variables, rgb, sparse))
+            res["depth"] = res["depth"].at[:, 0].add(-1000.0)
+            return res
+        return f
+
+    monkeypatch.setattr(predict, "inference_fn", shifted_fn)
+    out = tmp_path / "o"
+    code, stdout, err = run_main(["--checkpoint", tiny_workdir, "--rgb", small_frame / "rgb.png",
+                                  "--sparse", small_frame / "sparse.png", "--out", out], capsys)
+    assert code == 0, err
+    assert "50 pixel(s) have predicted depth <= 0" in stdout + err
+    rec = json.loads((out / "predictions.json").read_text())["frames"][0]
+    assert rec["nonpositive_pixels"] == 50
+    png = cv2.imread(str(out / "rgb.png"), cv2.IMREAD_UNCHANGED)
+    assert (png[0] == 0).all() and (png[1:] > 0).all()          # 0 = invalid in the KITTI format
 
 
 def test_bad_input_messages(small_frame, tmp_path, capsys):
