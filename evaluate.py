@@ -1,4 +1,4 @@
-"""Evaluate a PR-Net checkpoint next to its baselines (thin command line over prjax.evaluate).
+"""Evaluate a PR-Net checkpoint next to its baselines: the thin command line of :mod:`prjax.tools.evaluate`.
 
     python evaluate.py --checkpoint runs/synthetic_tiny
     python evaluate.py --checkpoint runs/nyu --dataset nyu --data_path /data/nyudepthv2
@@ -10,7 +10,7 @@ See ``python evaluate.py --help`` and the docstring of prjax/evaluate.py.
 """
 import sys
 
-from prjax.evaluate import main
+from prjax.tools.evaluate import main
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -1,21 +1,26 @@
 """Learning-free depth completion baselines (numpy + OpenCV, host side).
 
-Two baselines that need no training, used as reference points next to PR-Net:
+Baselines that need no training, used as reference points next to PR-Net (the
+registry :data:`BASELINES`, in the order every table shows them):
 
+* :func:`linear_fill`: barycentric (linear) interpolation over the Delaunay
+  triangulation of the valid points (``scipy.interpolate.LinearNDInterpolator``),
+  nearest neighbour outside their convex hull. The bar a network has to clear.
 * :func:`classical_fill`: morphological filling in the style of Ku, Harakeh and
   Waslander, "In Defense of Classical Image Processing: Fast Depth Completion on
   the CPU" (CRV 2018, "IP-Basic"), written from the paper's description.
 * :func:`nearest_fill`: nearest-neighbour interpolation of the valid points
   (a Voronoi partition of the image), via OpenCV's distance transform.
+* :func:`mean_fill`: the mean valid depth everywhere (a constant; the floor to beat).
 
-Conventions as everywhere in prjax: depth in metres, 0 = no measurement. Both
-functions take one sparse map, ``(H, W)`` or ``(H, W, 1)``, and return a dense
+Conventions as everywhere in prjax: depth in metres, 0 = no measurement. Every
+function takes one sparse map, ``(H, W)`` or ``(H, W, 1)``, and returns a dense
 ``(H, W, 1)`` float32 map in metres that is > 0 at every pixel.
-:func:`fill_batch` applies either to a ``(B, H, W, 1)`` batch.
+:func:`fill_batch` applies one to a ``(B, H, W, 1)`` batch.
 
 Every output value lies in ``[min(sparse valid), max(sparse valid)]``: all the
 operations below are max/min filters, medians, convex averages or copies, so
-neither baseline extrapolates beyond the range of its input.
+no baseline extrapolates beyond the range of its input.
 """
 from __future__ import annotations
 
@@ -23,12 +28,17 @@ from typing import Callable
 
 import cv2
 import numpy as np
+import scipy.interpolate
+import scipy.spatial
 
 __all__ = [
     "BASELINES",
+    "LABELS",
     "classical_fill",
     "diamond_kernel",
     "fill_batch",
+    "linear_fill",
+    "mean_fill",
     "nearest_fill",
 ]
 
@@ -220,10 +230,61 @@ def classical_fill(
     return out[..., None]
 
 
+def linear_fill(sparse) -> np.ndarray:
+    """Linear interpolation of the valid (> 0) points of ``sparse`` over their Delaunay triangulation.
+
+    Inside the convex hull of the points every pixel is the barycentric combination of the
+    three corners of its triangle (``scipy.interpolate.LinearNDInterpolator`` on pixel
+    coordinates); outside it, and for fewer than three points or points on one line (no
+    triangle), the pixel takes its nearest point (:func:`nearest_fill`). Valid input pixels
+    keep their value.
+
+    Returns:
+      (H, W, 1) float32 metres, > 0 everywhere, within the range of the valid input.
+
+    Raises:
+      ValueError: wrong rank, NaN/inf/negative values, or no valid point.
+    """
+    d = _check_sparse(sparse)
+    out = nearest_fill(d)[..., 0]
+    v, u = np.nonzero(d > 0)
+    if v.size >= 3:
+        pts = np.stack([u, v], axis=1).astype(np.float64)
+        try:
+            tri = scipy.spatial.Delaunay(pts)
+        except scipy.spatial.QhullError:      # collinear points: no triangle
+            return out[..., None]
+        gy, gx = np.mgrid[0:d.shape[0], 0:d.shape[1]]
+        lin = scipy.interpolate.LinearNDInterpolator(tri, d[v, u].astype(np.float64))(gx, gy)
+        inside = np.isfinite(lin)
+        out[inside] = lin[inside]
+        lo, hi = float(d[v, u].min()), float(d[v, u].max())
+        np.clip(out, lo, hi, out=out)                   # barycentric rounding
+        out[v, u] = d[v, u]
+    return out[..., None].astype(np.float32)
+
+
+def mean_fill(sparse) -> np.ndarray:
+    """The mean of the valid (> 0) points everywhere: (H, W, 1) float32 metres."""
+    d = _check_sparse(sparse)
+    return np.full(d.shape + (1,), float(d[d > 0].mean()), np.float32)
+
+
+def classical_fill_auto(sparse) -> np.ndarray:
+    """:func:`classical_fill` with its inversion constant set from the input: max(100 m, 1.1 x max + 1 m)."""
+    top = float(np.max(sparse))
+    return classical_fill(sparse, max_depth=max(100.0, 1.1 * top + 1.0))
+
+
+# The baseline registry: name -> fill(sparse) -> dense (H, W, 1); the order of every table.
 BASELINES: dict[str, Callable[..., np.ndarray]] = {
-    "classical": classical_fill,
+    "linear": linear_fill,
+    "classical": classical_fill_auto,
     "nearest": nearest_fill,
+    "mean_sparse": mean_fill,
 }
+LABELS = {"linear": "linear interpolation", "classical": "classical fill (IP-Basic)",
+          "nearest": "nearest neighbour", "mean_sparse": "mean sparse (constant)"}
 
 
 def fill_batch(sparse, method: str = "classical", **kwargs) -> np.ndarray:
@@ -231,7 +292,7 @@ def fill_batch(sparse, method: str = "classical", **kwargs) -> np.ndarray:
 
     Args:
       sparse: (B, H, W, 1) depth in metres (numpy or any array convertible to it).
-      method: "classical" or "nearest" (keys of :data:`BASELINES`).
+      method: a key of :data:`BASELINES` ("linear", "classical", "nearest", "mean_sparse").
       **kwargs: passed to the baseline (e.g. ``max_depth`` for "classical").
     """
     if method not in BASELINES:

@@ -1,8 +1,8 @@
-"""Checkpoints of a training run (orbax ``CheckpointManager``), resumable and crash-safe.
+"""Work directories and checkpoints: saving and resuming a run, loading a trained network.
 
-Layout of a work directory::
+Everything about the files of a run lives here (docs/design.md). Layout of a work directory::
 
-    workdir/config.json          the run's config (checked on resume)
+    workdir/config.json          the run's config (checked on resume, used to rebuild the network)
     workdir/checkpoints/<step>/  the last ``keep`` checkpoints (periodic + epoch end)
     workdir/best/<step>/         the one checkpoint with the lowest validation RMSE
 
@@ -17,31 +17,48 @@ Each checkpoint holds two items:
   the same number of batches per epoch), so each process restores it into
   its own shard's iterator. The work directory must be on a shared filesystem.
 
-Saves are asynchronous (orbax writes in a background thread after copying the
-arrays to host memory) and atomic: orbax writes to a temporary directory and
-renames it when complete, so a run killed with SIGKILL leaves at most an
-unfinished temporary directory, which is ignored (and cleaned up) on resume.
-A checkpoint that is present but unreadable (corrupt files, wrong structure,
-non-finite values) is skipped with a :class:`CheckpointWarning` and the
-previous one is restored instead.
+Training side (:class:`Checkpoints`): saves are asynchronous (orbax writes in a
+background thread after copying the arrays to host memory) and atomic: orbax
+writes to a temporary directory and renames it when complete, so a run killed
+with SIGKILL leaves at most an unfinished temporary directory, which is ignored
+(and cleaned up) on resume. A checkpoint that is present but unreadable (corrupt
+files, wrong structure, non-finite values) is skipped with a
+:class:`CheckpointWarning` and the previous one is restored instead. A save that
+fails (disk full, permission denied, a path problem) raises one
+:class:`~prjax.errors.CheckpointSaveError` naming the work directory, the cause
+and the last good checkpoint, which stays as it was; orbax's own reports of the
+failure (hundreds of traceback lines from its threads) go to the debug log.
+
+Inference side (:func:`load_checkpoint`): a work directory, its ``checkpoints/`` or
+``best/`` folder, or one step directory -> a :class:`Checkpoint` with the config,
+the Flax module and its variables, checked against the network the config describes.
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import math
+import os
 import pathlib
 import warnings
+from typing import Any, Sequence
 
 import jax
 import numpy as np
 import orbax.checkpoint as ocp
 
+from prjax import model as model_lib
+from prjax.config import apply_overrides, config_from_dict, config_to_dict, load_config_file
+from prjax.errors import CheckpointError, CheckpointSaveError, ConfigError, IncompatibleCheckpointError, OutputError
+from prjax.paths import absolute
+
 log = logging.getLogger("prjax.checkpoint")
 
 CONFIG_FILE = "config.json"
-# config.model fields that may differ between a checkpoint and the resuming run
-# (they do not change the parameters or what the outputs mean).
+STEP_FOLDERS = ("checkpoints", "best")
+# config.model fields that may differ between a checkpoint and the resuming run or the
+# evaluating config (they do not change the parameters or what the outputs mean).
 COMPATIBLE_MODEL_FIELDS = ("dtype",)
 
 
@@ -49,25 +66,82 @@ class CheckpointWarning(UserWarning):
     """A checkpoint could not be restored and was skipped."""
 
 
-class IncompatibleCheckpointError(ValueError):
-    """The work directory holds a run with a different model config."""
-
-
 def _warn(msg: str) -> None:
     log.warning(msg)
     warnings.warn(msg, CheckpointWarning, stacklevel=3)
 
 
+# ============================================================================ checks
+def _path_str(path) -> str:
+    return "/".join(str(getattr(k, "key", getattr(k, "idx", k))) for k in path)
+
+
+def check_tree(got, expected, where: str, hint: str = "") -> None:
+    """Raise :class:`CheckpointError` unless ``got`` has the arrays of ``expected`` (same paths and shapes)
+    and every floating value is finite. ``expected`` may hold ``jax.ShapeDtypeStruct`` leaves."""
+    exp = {_path_str(p): tuple(np.shape(x)) for p, x in jax.tree_util.tree_leaves_with_path(expected)}
+    have = {_path_str(p): x for p, x in jax.tree_util.tree_leaves_with_path(got)}
+    missing, extra = sorted(set(exp) - set(have)), sorted(set(have) - set(exp))
+    if missing or extra:
+        raise CheckpointError(f"{where} does not fit the network: "
+                              + (f"missing {missing[:4]}{' ...' if len(missing) > 4 else ''}; " if missing else "")
+                              + (f"unexpected {extra[:4]}{' ...' if len(extra) > 4 else ''}." if extra else "")
+                              + hint)
+    bad = [(k, tuple(np.shape(have[k])), exp[k]) for k in sorted(exp) if tuple(np.shape(have[k])) != exp[k]]
+    if bad:
+        k, g, e = bad[0]
+        raise CheckpointError(f"{where} does not fit the network: {k} has shape {g} in the checkpoint, "
+                              f"the network expects {e} ({len(bad)} mismatching arrays)." + hint)
+    for k, x in have.items():
+        a = np.asarray(x)
+        if np.issubdtype(a.dtype, np.floating) and not np.isfinite(a).all():
+            raise CheckpointError(f"{where}: {k} holds non-finite values")
+
+
+# ============================================================================ saving errors
+class _OrbaxErrorFilter(logging.Filter):
+    """Moves orbax's error reports (a traceback per thread of a failed save) from the console to the debug
+    log and remembers the first message; the failure itself reaches the caller as one exception."""
+
+    def __init__(self):
+        super().__init__()
+        self.first: str | None = None
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if record.levelno >= logging.ERROR and f"{os.sep}orbax{os.sep}" in record.pathname:
+            if self.first is None:
+                self.first = record.getMessage()
+            log.debug("orbax: %s", record.getMessage(), exc_info=record.exc_info)
+            return False
+        return True
+
+
+def _cause(e: BaseException) -> str:
+    """The most telling exception in ``e``'s chain: the innermost OSError, else the innermost one."""
+    chain, seen = [], set()
+    while e is not None and id(e) not in seen:
+        seen.add(id(e))
+        chain.append(e)
+        e = e.__cause__ or e.__context__
+    pick = next((x for x in reversed(chain) if isinstance(x, OSError)), chain[-1])
+    return f"{type(pick).__name__}: {str(pick)[:400]}"
+
+
+def finished_steps(folder) -> list[int]:
+    """Steps of the complete checkpoints in ``folder`` (``<step>/state`` exists; orbax's temporary
+    directories of unfinished saves are not steps)."""
+    d = pathlib.Path(folder)
+    if not d.is_dir():
+        return []
+    return sorted(int(c.name) for c in d.iterdir() if c.name.isdigit() and (c / "state").is_dir())
+
+
+# ============================================================================ training side
 def _manager(directory: pathlib.Path, *, max_to_keep: int, best: bool) -> ocp.CheckpointManager:
-    opts = dict(
-        max_to_keep=max_to_keep,
-        create=True,
-        cleanup_tmp_directories=True,
-        enable_async_checkpointing=True,
-    )
+    opts = dict(max_to_keep=max_to_keep, create=True, cleanup_tmp_directories=True,
+                enable_async_checkpointing=True)
     if best:
-        opts.update(best_fn=lambda m: float(m["rmse"]), best_mode="min",
-                    keep_checkpoints_without_metrics=False)
+        opts.update(best_fn=lambda m: float(m["rmse"]), best_mode="min", keep_checkpoints_without_metrics=False)
     return ocp.CheckpointManager(directory, item_names=("state", "data"),
                                  options=ocp.CheckpointManagerOptions(**opts))
 
@@ -77,23 +151,9 @@ def _host_copy(tree):
     return jax.tree.map(lambda x: np.array(x), tree)
 
 
-def _check_like(restored, template, where: str) -> None:
-    """Same tree structure, shapes and dtypes as ``template``; all floating values finite."""
-    t_leaves, t_def = jax.tree.flatten(template)
-    r_leaves, r_def = jax.tree.flatten(restored)
-    if t_def != r_def:
-        raise ValueError(f"{where}: tree structure differs from the model's")
-    for t, r in zip(t_leaves, r_leaves):
-        if np.shape(t) != np.shape(r):
-            raise ValueError(f"{where}: array of shape {np.shape(r)}, expected {np.shape(t)}")
-        r = np.asarray(r)
-        if np.issubdtype(r.dtype, np.floating) and not np.isfinite(r).all():
-            raise ValueError(f"{where}: non-finite values")
-
-
 def _sync(name: str) -> None:
     if jax.process_count() > 1:
-        from jax.experimental import multihost_utils  # noqa: PLC0415
+        from jax.experimental import multihost_utils  # noqa: PLC0415 -- multi-process runs only
         multihost_utils.sync_global_devices(name)
 
 
@@ -101,19 +161,45 @@ class Checkpoints:
     """The ``checkpoints/`` (last k) and ``best/`` (lowest val RMSE) managers of one run."""
 
     def __init__(self, workdir, keep: int = 3, primary: bool = True):
-        self.workdir = pathlib.Path(workdir)
+        self.workdir = absolute(workdir)
         self.primary = primary
-        self.latest = _manager(self.workdir / "checkpoints", max_to_keep=max(1, int(keep)), best=False)
-        self.best = _manager(self.workdir / "best", max_to_keep=1, best=True)
+        self._filter = _OrbaxErrorFilter()
+        logging.getLogger("absl").addFilter(self._filter)
+        self._pending: list[int] = []     # steps whose asynchronous save may still fail
+        try:
+            self.latest = _manager(self.workdir / "checkpoints", max_to_keep=max(1, int(keep)), best=False)
+            self.best = _manager(self.workdir / "best", max_to_keep=1, best=True)
+        except Exception as e:
+            logging.getLogger("absl").removeFilter(self._filter)
+            raise self._error(e, "open the checkpoint folders") from e
+
+    # ------------------------------------------------------------------ errors
+    def _error(self, e: BaseException, what: str) -> CheckpointSaveError:
+        good = finished_steps(self.workdir / "checkpoints")
+        last = f"step {good[-1]} in {self.workdir / 'checkpoints'}" if good else "none"
+        cause = _cause(e)
+        if self._filter.first and self._filter.first not in cause:
+            cause += f" (orbax: {self._filter.first[:300]})"
+        return CheckpointSaveError(f"cannot {what} in the work directory {self.workdir}: {cause}. The run stopped; "
+                                   f"the last good checkpoint is {last}.")
+
+    def _guard(self, what: str, fn, *args, **kwargs):
+        try:
+            return fn(*args, **kwargs)
+        except CheckpointSaveError:
+            raise
+        except Exception as e:  # noqa: BLE001 -- orbax raises many kinds; all mean "this save failed"
+            steps = ", ".join(map(str, self._pending)) or "?"
+            raise self._error(e, f"{what} (step(s) {steps})") from e
 
     # ------------------------------------------------------------------ save
     def save(self, step: int, state_dict, data: dict) -> None:
         """Asynchronously save ``state_dict`` (host numpy) and the JSON ``data`` at ``step``."""
         if step in self.latest.all_steps():
             return
-        self.latest.save(int(step), args=ocp.args.Composite(
-            state=ocp.args.StandardSave(_host_copy(state_dict)),
-            data=ocp.args.JsonSave(dict(data))))
+        self._pending.append(int(step))
+        self._guard("save a checkpoint", self.latest.save, int(step), args=ocp.args.Composite(
+            state=ocp.args.StandardSave(_host_copy(state_dict)), data=ocp.args.JsonSave(dict(data))))
 
     def best_rmse(self) -> float:
         step = self.best.best_step()
@@ -121,17 +207,23 @@ class Checkpoints:
             return math.inf
         try:
             return float(self.best.metrics(step)["rmse"])
-        except Exception:  # metrics file unreadable: any new result counts as better
+        except Exception:  # noqa: BLE001 -- metrics file unreadable: any new result counts as better
             return math.inf
 
     def save_best(self, step: int, state_dict, data: dict, rmse: float) -> bool:
         """Save to ``best/`` if ``rmse`` beats the best so far; returns whether it did."""
         if not math.isfinite(rmse) or rmse >= self.best_rmse() or step in self.best.all_steps():
             return False
-        self.best.save(int(step), args=ocp.args.Composite(
-            state=ocp.args.StandardSave(_host_copy(state_dict)),
-            data=ocp.args.JsonSave(dict(data))), metrics={"rmse": float(rmse)})
+        self._pending.append(int(step))
+        self._guard("save the best checkpoint", self.best.save, int(step), args=ocp.args.Composite(
+            state=ocp.args.StandardSave(_host_copy(state_dict)), data=ocp.args.JsonSave(dict(data))),
+            metrics={"rmse": float(rmse)})
         return True
+
+    def check(self) -> None:
+        """Raise :class:`CheckpointSaveError` if an asynchronous save has failed (does not wait)."""
+        self._guard("save a checkpoint", self.latest.check_for_errors)
+        self._guard("save the best checkpoint", self.best.check_for_errors)
 
     # --------------------------------------------------------------- restore
     def latest_step(self):
@@ -146,17 +238,15 @@ class Checkpoints:
         """
         mngr = self.latest if manager is None else manager
         mngr.reload()
-        steps = sorted(mngr.all_steps(), reverse=True)
-        for step in steps:
+        for step in sorted(mngr.all_steps(), reverse=True):
             where = f"checkpoint {mngr.directory}/{step}"
             try:
-                r = mngr.restore(step, args=ocp.args.Composite(
-                    state=ocp.args.StandardRestore(),
-                    data=ocp.args.JsonRestore()))
+                r = mngr.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore(),
+                                                               data=ocp.args.JsonRestore()))
                 state, data = r.state, r.data
                 if not isinstance(data, dict):
                     raise ValueError(f"{where}: data item is not a JSON object")
-                _check_like(state, template_state_dict, where)
+                check_tree(state, template_state_dict, where)
             except Exception as e:  # noqa: BLE001 -- any failure means "try the previous one"
                 moved = self._quarantine(mngr, step)
                 _warn(f"{where} is unreadable ({type(e).__name__}: {str(e)[:300]}); "
@@ -182,36 +272,52 @@ class Checkpoints:
 
     # ------------------------------------------------------------ lifecycle
     def wait(self) -> None:
-        self.latest.wait_until_finished()
-        self.best.wait_until_finished()
+        """Wait for the asynchronous saves; raise :class:`CheckpointSaveError` if one failed."""
+        self._guard("save a checkpoint", self.latest.wait_until_finished)
+        self._guard("save the best checkpoint", self.best.wait_until_finished)
+        self._pending.clear()
 
-    def close(self) -> None:
-        for m in (self.latest, self.best):
+    def close(self, quiet: bool = False) -> None:
+        """Wait for the saves and release the managers; ``quiet`` (while another error propagates) logs a
+        failed save instead of raising it."""
+        try:
             try:
-                m.wait_until_finished()
+                self.wait()
+            except CheckpointSaveError as e:
+                if not quiet:
+                    raise
+                log.debug("while closing: %s", e)
             finally:
-                m.close()
+                for m in (self.latest, self.best):
+                    try:
+                        m.close()
+                    except Exception as e:  # noqa: BLE001 -- the failure was reported by wait()
+                        log.debug("closing %s: %s", m.directory, e)
+        finally:
+            logging.getLogger("absl").removeFilter(self._filter)
 
 
-# ------------------------------------------------------------------ config file
-def config_to_dict(config) -> dict:
-    return json.loads(config.to_json_best_effort())
-
-
+# ============================================================================ config file
 def save_config(workdir, config) -> pathlib.Path:
-    p = pathlib.Path(workdir) / CONFIG_FILE
-    p.parent.mkdir(parents=True, exist_ok=True)
-    tmp = p.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(config_to_dict(config), indent=2, sort_keys=True))
-    tmp.replace(p)
+    p = absolute(workdir) / CONFIG_FILE
+    try:
+        p.parent.mkdir(parents=True, exist_ok=True)
+        tmp = p.with_suffix(".json.tmp")
+        tmp.write_text(json.dumps(config_to_dict(config), indent=2, sort_keys=True))
+        tmp.replace(p)
+    except OSError as e:
+        raise OutputError(f"cannot write {p} in the work directory: {e}") from e
     return p
 
 
 def load_config_dict(workdir) -> dict | None:
-    p = pathlib.Path(workdir) / CONFIG_FILE
+    p = absolute(workdir) / CONFIG_FILE
     if not p.is_file():
         return None
-    return json.loads(p.read_text())
+    try:
+        return json.loads(p.read_text())
+    except (OSError, json.JSONDecodeError) as e:
+        raise CheckpointError(f"cannot read the run's config {p}: {e}") from e
 
 
 def _flatten(d: dict, prefix: str = "") -> dict:
@@ -230,6 +336,12 @@ def config_differences(old: dict, new: dict) -> dict:
     return {k: (a.get(k), b.get(k)) for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k)}
 
 
+def model_differences(old: dict, new: dict) -> dict:
+    """The ``model.*`` differences that change the network (all but :data:`COMPATIBLE_MODEL_FIELDS`)."""
+    return {k: v for k, v in config_differences(old, new).items()
+            if k.startswith("model.") and k[len("model."):] not in COMPATIBLE_MODEL_FIELDS}
+
+
 def check_resume_compatible(workdir, config) -> dict:
     """Raise :class:`IncompatibleCheckpointError` if ``workdir``'s saved model config differs.
 
@@ -238,12 +350,145 @@ def check_resume_compatible(workdir, config) -> dict:
     old = load_config_dict(workdir)
     if old is None:
         return {}
-    diffs = config_differences(old, config_to_dict(config))
-    model_diffs = {k: v for k, v in diffs.items()
-                   if k.startswith("model.") and k[len("model."):] not in COMPATIBLE_MODEL_FIELDS}
+    new = config_to_dict(config)
+    model_diffs = model_differences(old, new)
     if model_diffs:
         lines = "\n".join(f"  {k}: checkpoint {a!r} vs now {b!r}" for k, (a, b) in model_diffs.items())
         raise IncompatibleCheckpointError(
             f"cannot resume from {workdir}: its checkpoints were trained with a different model "
             f"config:\n{lines}\nUse a new --workdir, or the same model settings.")
-    return diffs
+    return config_differences(old, new)
+
+
+# ============================================================================ inference side
+@dataclasses.dataclass
+class Checkpoint:
+    """A restored network: the step directory, its config, the module and its variables."""
+    path: pathlib.Path
+    workdir: pathlib.Path | None
+    step: int
+    config: Any
+    model: Any
+    variables: dict
+
+    @property
+    def name(self) -> str:
+        return self.config.model.name
+
+    @property
+    def label(self) -> str:
+        base = "PR-Net" if self.name == "prnet" else "direct regression"
+        return f"{base} (step {self.step})"
+
+
+def resolve_checkpoint(path, which: str = "best") -> tuple[pathlib.Path, pathlib.Path | None, int]:
+    """(step directory, work directory or None, step) of a workdir / checkpoints dir / step dir."""
+    if which not in ("best", "latest"):
+        raise CheckpointError(f"--which must be 'best' or 'latest', got {which!r}")
+    p = absolute(path)
+    if not p.exists():
+        raise CheckpointError(f"checkpoint not found: {p}")
+
+    def workdir_of(wd):
+        return wd if (wd / CONFIG_FILE).is_file() else None
+
+    if p.is_dir() and (p / "state").is_dir():
+        return p, workdir_of(p.parent.parent), (int(p.name) if p.name.isdigit() else -1)
+    if p.is_dir() and p.name in STEP_FOLDERS and finished_steps(p):
+        s = finished_steps(p)[-1]
+        return p / str(s), workdir_of(p.parent), s
+    if p.is_dir() and any((p / sub).is_dir() for sub in STEP_FOLDERS):
+        for sub in (STEP_FOLDERS[::-1] if which == "best" else STEP_FOLDERS):
+            steps = finished_steps(p / sub)
+            if steps:
+                return p / sub / str(steps[-1]), workdir_of(p), steps[-1]
+        raise CheckpointError(f"no finished checkpoint in {p}/checkpoints or {p}/best (was the run killed "
+                              "before its first save?)")
+    raise CheckpointError(f"{p} is not a prjax checkpoint: expected a training work directory (with "
+                          "checkpoints/ and config.json), its checkpoints/ folder or a step directory "
+                          "checkpoints/<step>/")
+
+
+def _restore_state(step_dir: pathlib.Path) -> dict:
+    try:
+        state = ocp.StandardCheckpointer().restore(step_dir / "state")
+    except Exception as e:  # noqa: BLE001 -- orbax raises many kinds; all mean "unreadable"
+        raise CheckpointError(f"cannot read checkpoint {step_dir}: {type(e).__name__}: {str(e)[:300]}") from e
+    if not isinstance(state, dict) or "params" not in state:
+        raise CheckpointError(f"checkpoint {step_dir} holds no network parameters ('params')")
+    return state
+
+
+def abstract_variables(model, model_config, h: int = 32, w: int = 32):
+    """Parameter and statistics shapes of ``model`` (no compilation: ``jax.eval_shape``)."""
+    d = int(model_config.num_planes)
+    args = (jax.ShapeDtypeStruct((1, h, w, 3), np.float32), jax.ShapeDtypeStruct((1, h, w, 1), np.float32),
+            jax.ShapeDtypeStruct((1, d), np.float32))
+    return jax.eval_shape(lambda *a: model.init(jax.random.PRNGKey(0), *a, train=False), *args)
+
+
+def load_checkpoint(path, config=None, which: str = "best") -> Checkpoint:
+    """Restore a network for inference.
+
+    Args:
+      path: a training work directory, its ``checkpoints/`` or ``best/`` folder, or a step dir.
+      config: an explicit config (ConfigDict) or None for the ``config.json`` saved by training.
+        When both exist their model settings must agree (``model.dtype`` may differ).
+      which: "best" (lowest validation RMSE, the default) or "latest" for a work directory.
+
+    Raises:
+      CheckpointError: no checkpoint, no config, a config that differs from the saved one, or
+        parameters whose shapes do not fit the network the config describes.
+    """
+    step_dir, workdir, step = resolve_checkpoint(path, which)
+    saved = load_config_dict(workdir) if workdir is not None else None
+    if config is None and saved is None:
+        raise CheckpointError(f"no config.json beside checkpoint {step_dir}; pass --config (the config it was "
+                              "trained with)")
+    if config is not None and saved is not None:
+        diffs = model_differences({"model": saved.get("model", {})}, {"model": config_to_dict(config)["model"]})
+        if diffs:
+            lines = "; ".join(f"{k}: checkpoint {a!r} vs config {b!r}" for k, (a, b) in diffs.items())
+            raise CheckpointError(f"--config does not match the config checkpoint {step_dir} was trained with "
+                                  f"({workdir / CONFIG_FILE}): {lines}. Omit --config to use the saved one.")
+    cfg = config if config is not None else config_from_dict(saved)
+    try:
+        model = model_lib.build_model(cfg.model)
+    except ValueError as e:
+        raise CheckpointError(f"bad model config for {step_dir}: {e}") from e
+    state = _restore_state(step_dir)
+    variables = {"params": state["params"]}
+    if state.get("batch_stats"):
+        variables["batch_stats"] = state["batch_stats"]
+    m = cfg.model
+    hint = (f" The config describes model.name={m.name!r}, num_planes={m.num_planes}, "
+            f"guided_filter={m.guided_filter}; use the config the checkpoint was trained with "
+            "(omit --config to use the run's config.json).")
+    check_tree(variables, dict(abstract_variables(model, m)), f"checkpoint {step_dir}", hint)
+    if step < 0 and "step" in state:
+        step = int(np.asarray(state["step"]))
+    variables = jax.tree.map(jax.numpy.asarray, variables)
+    return Checkpoint(path=step_dir, workdir=workdir, step=int(step), config=cfg, model=model, variables=variables)
+
+
+def load_for_inference(checkpoint, config_path=None, overrides: Sequence[str] = (),
+                       which: str = "best") -> Checkpoint:
+    """:func:`load_checkpoint` with the command-line config: ``--config FILE`` plus ``--config.x=v``
+    overrides, or else the run's saved config plus overrides.
+
+    Without ``--config`` the overrides change the saved config; they may not change the model
+    (``model.*`` other than :data:`COMPATIBLE_MODEL_FIELDS`), which the checkpoint fixes.
+    """
+    if config_path:
+        return load_checkpoint(checkpoint, apply_overrides(load_config_file(absolute(config_path)), overrides),
+                               which)
+    fixed = [o for o in overrides if o.startswith("model.")
+             and o.split("=")[0][len("model."):] not in COMPATIBLE_MODEL_FIELDS]
+    if fixed:
+        raise ConfigError(f"--config.{fixed[0].split('=')[0]}: the model settings come from the checkpoint's "
+                          "saved config and cannot be overridden")
+    ck = load_checkpoint(checkpoint, None, which)
+    if overrides:
+        apply_overrides(ck.config, overrides)
+        ck.model = model_lib.build_model(ck.config.model)
+    return ck

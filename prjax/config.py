@@ -5,43 +5,60 @@ field prjax reads, with the paper's NYU values as defaults; the files in
 ``configs/`` start from it and change what differs. Locking makes a misspelt
 override (``--config.optim.lr=...``) an error instead of a silent no-op.
 
-Sub-configs are read only by their own module (DESIGN.md):
+Sub-configs are read only by their own module (docs/design.md):
 ``model`` -> prjax/model.py, ``loss`` -> prjax/losses.py,
 ``data`` -> prjax/data/, ``optim`` -> prjax/train.py.
+
+This module also owns what is done *to* a config: loading a config file,
+``--config.<field>=value`` overrides (parsed by type with absl's flag parsers,
+applied by ``ConfigDict.update_from_flattened_dict``), the JSON form saved in a
+work directory and read back, and :func:`validate_config`.
 """
 import importlib.util
+import json
+import os
 import pathlib
 import types
+from typing import Sequence
 
+import jax
 import ml_collections
+from absl import flags as absl_flags
+from ml_collections.config_flags import config_path, tuple_parser
+
+from prjax import pr
+from prjax.data import pipeline
+from prjax.errors import ConfigError
+from prjax.model import MODELS
+from prjax.paths import absolute
 
 CONFIG_DIR = pathlib.Path(__file__).resolve().parents[1] / "configs"
 
-
-class ConfigFileError(ValueError):
-    """A config file that is missing, does not load, or has no ``get_config()``."""
+SPARSE_MODES = ("uniform", "lidar", "given")
+PARALLEL_MODES = ("pmap", "sharding")
+DTYPES = ("float32", "bfloat16", "float16")
 
 
 def load_config_module(path) -> types.ModuleType:
     """Import a config file (``configs/*.py`` or a user's) as a module."""
-    p = pathlib.Path(path)
+    p = absolute(path)
     if not p.is_file():
-        raise ConfigFileError(f"config file not found: {p}")
+        raise ConfigError(f"config file not found: {p}")
     spec = importlib.util.spec_from_file_location(f"prjax_cfg_{p.stem}", p)
     mod = importlib.util.module_from_spec(spec)
     try:
         spec.loader.exec_module(mod)
     except Exception as e:  # noqa: BLE001 -- a broken user file
-        raise ConfigFileError(f"cannot load config file {p}: {type(e).__name__}: {e}") from e
+        raise ConfigError(f"cannot load config file {p}: {type(e).__name__}: {e}") from e
     if not hasattr(mod, "get_config"):
-        raise ConfigFileError(f"config file {p} has no get_config()")
+        raise ConfigError(f"config file {p} has no get_config()")
     return mod
 
 
 def load_config_file(path) -> ml_collections.ConfigDict:
     """``get_config()`` of a config file; a bare name such as ``"nyu"`` means ``configs/nyu.py``."""
     p = pathlib.Path(path)
-    if p.suffix != ".py" and not p.exists():
+    if p.suffix != ".py" and not p.exists() and len(p.parts) == 1:
         p = CONFIG_DIR / f"{p}.py"
     return load_config_module(p).get_config()
 
@@ -118,3 +135,144 @@ def base_config() -> ml_collections.ConfigDict:
     c.distributed.process_id = -1
     c.lock()
     return c
+
+
+# ============================================================================ the JSON form
+def config_to_dict(config) -> dict:
+    """A plain nested dict of ``config`` (what ``config.json`` in a work directory holds)."""
+    return json.loads(config.to_json_best_effort())
+
+
+def _merge(cfg, d: dict, prefix: str = "") -> None:
+    for k, v in d.items():
+        if k not in cfg:
+            continue                  # a field of another schema version
+        if isinstance(cfg[k], ml_collections.ConfigDict):
+            if isinstance(v, dict):
+                _merge(cfg[k], v, f"{prefix}{k}.")
+            continue
+        try:
+            cfg[k] = v
+        except (TypeError, ValueError) as e:
+            raise ConfigError(f"saved config field {prefix}{k}={v!r} does not fit the schema: {e}") from e
+
+
+def config_from_dict(d: dict) -> ml_collections.ConfigDict:
+    """The schema of :func:`base_config` filled with the values of a saved ``config.json``."""
+    cfg = base_config()
+    _merge(cfg, d)
+    return cfg
+
+
+# ============================================================================ overrides
+_PARSERS = {bool: absl_flags.BooleanParser(), int: absl_flags.IntegerParser(), float: absl_flags.FloatParser(),
+            str: absl_flags.ArgumentParser(), tuple: tuple_parser.TupleParser()}
+
+
+def apply_overrides(cfg, overrides: Sequence[str]):
+    """Apply ``field.sub=value`` overrides (from ``--config.field.sub=value``) to ``cfg`` in place.
+
+    Each value is parsed with the absl flag parser of the field's type (as ``ml_collections``'
+    ``config_flags`` does) and set with ``update_from_flattened_dict``, so an unknown field or a
+    value of the wrong type is a :class:`ConfigError` naming the field.
+    """
+    for item in overrides:
+        key, sep, text = item.partition("=")
+        if not sep or not key:
+            raise ConfigError(f"config override {item!r} must look like --config.field=value")
+        try:
+            kind = config_path.get_type(key, cfg)
+        except (KeyError, AttributeError, IndexError):
+            raise ConfigError(f"unknown config field {key!r} (in --config.{item})") from None
+        parser = _PARSERS.get(kind)
+        if parser is None:
+            raise ConfigError(f"--config.{key}: fields of type {kind.__name__} cannot be set on the command line")
+        try:
+            cfg.update_from_flattened_dict({key: parser.parse(text)})
+        except (absl_flags.Error, TypeError, ValueError, KeyError) as e:
+            raise ConfigError(f"bad value for --config.{key}: {text!r} ({e})") from e
+    return cfg
+
+
+# ============================================================================ validation
+def validate_config(config: ml_collections.ConfigDict, *, num_devices: int | None = None,
+                    num_processes: int | None = None) -> None:
+    """Raise :class:`ConfigError` naming the field(s) of every config error, before anything compiles.
+
+    Checks value ranges and names (model, plane setup, dataset, sparse mode,
+    parallel mode, dtype), that the global batch splits evenly over processes
+    and devices, and that a real dataset's ``data.path`` exists. Unknown
+    fields are already rejected by the locked ConfigDict.
+    """
+    errors = []
+
+    def need(cond, msg):
+        if not cond:
+            errors.append(msg)
+
+    m, d, o = config.model, config.data, config.optim
+    models, datasets = tuple(MODELS), tuple(pipeline.DATASETS)
+    need(m.name in models, f"model.name={m.name!r}: unknown model; expected one of {models}")
+    need(m.plane_setup in pr.SETUPS,
+         f"model.plane_setup={m.plane_setup!r}: unknown plane setup; expected one of {pr.SETUPS}")
+    need(isinstance(m.num_planes, int) and m.num_planes >= 2,
+         f"model.num_planes={m.num_planes!r}: need an int >= 2")
+    need(0 <= m.min_depth < m.max_depth,
+         f"model.min_depth={m.min_depth}, model.max_depth={m.max_depth}: need 0 <= min_depth < max_depth")
+    need(m.plane_setup not in ("DR", "DA") or m.min_depth > 0,
+         f"model.min_depth={m.min_depth}: disparity setups need min_depth > 0")
+    need(m.dtype in DTYPES, f"model.dtype={m.dtype!r}: expected one of {DTYPES}")
+    need(isinstance(m.gf_radius, int) and m.gf_radius >= 1, f"model.gf_radius={m.gf_radius!r}: need an int >= 1")
+    need(m.gf_eps > 0, f"model.gf_eps={m.gf_eps}: need > 0")
+    need(0 <= config.loss.ce_weight, f"loss.ce_weight={config.loss.ce_weight}: need >= 0")
+
+    need(d.dataset in datasets, f"data.dataset={d.dataset!r}: unknown dataset; expected one of {datasets}")
+    need(d.sparse in SPARSE_MODES, f"data.sparse={d.sparse!r}: expected one of {SPARSE_MODES}")
+    need(d.height > 0 and d.width > 0, f"data.height/width={d.height}x{d.width}: need positive sizes")
+    need(d.num_sparse > 0 or d.sparse == "given", f"data.num_sparse={d.num_sparse}: need > 0")
+    need(d.prefetch >= 0 and d.num_workers >= 1,
+         f"data.prefetch={d.prefetch}, data.num_workers={d.num_workers}: need prefetch >= 0, num_workers >= 1")
+    if d.dataset == "synthetic":
+        need(d.scene in ("indoor", "outdoor"), f"data.scene={d.scene!r}: expected 'indoor' or 'outdoor'")
+        need(d.train_size > 0, f"data.train_size={d.train_size}: need > 0 for synthetic data")
+        need(d.val_size > 0, f"data.val_size={d.val_size}: need > 0 for synthetic data")
+        need(d.sparse != "given", "data.sparse='given' needs a dataset with sparse input on disk, not synthetic")
+    elif d.dataset in datasets:
+        if not d.path:
+            errors.append(f"data.path is empty: {d.dataset} needs its dataset root, "
+                          f"e.g. --config.data.path=/path/to/{d.dataset}")
+        elif not os.path.isdir(os.path.expanduser(d.path)):
+            errors.append(f"data.path={d.path!r}: no such directory (dataset {d.dataset})")
+
+    need(o.lr > 0, f"optim.lr={o.lr}: need > 0")
+    need(0 <= o.b1 < 1 and 0 <= o.b2 < 1, f"optim.b1={o.b1}, optim.b2={o.b2}: need values in [0, 1)")
+    need(o.weight_decay >= 0, f"optim.weight_decay={o.weight_decay}: need >= 0")
+    need(0 < o.decay_factor <= 1, f"optim.decay_factor={o.decay_factor}: need 0 < factor <= 1")
+    need(o.decay_every_epochs >= 1, f"optim.decay_every_epochs={o.decay_every_epochs}: need >= 1")
+
+    need(config.num_epochs >= 1, f"num_epochs={config.num_epochs}: need >= 1")
+    need(config.max_steps >= 0, f"max_steps={config.max_steps}: need >= 0 (0 = no limit)")
+    need(config.log_every_steps >= 1, f"log_every_steps={config.log_every_steps}: need >= 1")
+    need(config.checkpoint_every_steps >= 0,
+         f"checkpoint_every_steps={config.checkpoint_every_steps}: need >= 0 (0 = epoch ends only)")
+    need(config.keep_checkpoints >= 1, f"keep_checkpoints={config.keep_checkpoints}: need >= 1")
+    need(config.eval_every_epochs >= 1, f"eval_every_epochs={config.eval_every_epochs}: need >= 1")
+    need(config.num_val_pictures >= 0, f"num_val_pictures={config.num_val_pictures}: need >= 0")
+    need(config.eval_max_depth >= 0, f"eval_max_depth={config.eval_max_depth}: need >= 0 (0 = no cap)")
+    need(config.parallel in PARALLEL_MODES,
+         f"parallel={config.parallel!r}: expected one of {PARALLEL_MODES}")
+
+    n_proc = jax.process_count() if num_processes is None else num_processes
+    n_dev = jax.device_count() if num_devices is None else num_devices
+    if config.batch_size < 1:
+        errors.append(f"batch_size={config.batch_size}: need >= 1")
+    elif config.batch_size % n_dev or config.batch_size % n_proc:
+        errors.append(
+            f"batch_size={config.batch_size} cannot be split evenly over {n_dev} device(s) in "
+            f"{n_proc} process(es); use a multiple of {n_dev} (e.g. --config.batch_size={n_dev * max(1, config.batch_size // n_dev)})")
+    if config.distributed.enabled:
+        dd = config.distributed
+        need(dd.num_processes >= 0, f"distributed.num_processes={dd.num_processes}: need >= 0 (0 = from env)")
+        need(dd.process_id >= -1, f"distributed.process_id={dd.process_id}: need >= -1 (-1 = from env)")
+    if errors:
+        raise ConfigError("invalid config:\n  " + "\n  ".join(errors))

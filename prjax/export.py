@@ -6,7 +6,7 @@
 
 What is exported: ``f(weights, rgb, sparse) -> {"depth", "plane_index", "confidence", "planes"}``
 (regression networks: ``{"depth"}``), the eval-mode forward pass of
-:func:`prjax.evaluate.forward`, with the planes computed inside from the sparse input
+:func:`prjax.model.forward`, with the planes computed inside from the sparse input
 (``pr.make_planes``, the config's setup and depth range).
 
 * Shapes: ``rgb`` float32 ``(b, H, W, 3)`` in [0, 1], ``sparse`` float32 ``(b, H, W, 1)`` in
@@ -36,11 +36,10 @@ Loading needs only jax, numpy and the standard library::
         weights = [npz[f"w{i:05d}"] for i in range(len(npz.files))]
     out = exp.call(weights, rgb, sparse)        # dict: depth (b, H, W, 1), ...
 
-:func:`load_exported` does exactly that (this module imports no prjax code at import time).
+:func:`load_exported` does exactly that. The command line is :mod:`prjax.tools.export`.
 """
 from __future__ import annotations
 
-import argparse
 import io
 import json
 import pathlib
@@ -48,29 +47,32 @@ import sys
 import zipfile
 from typing import Sequence
 
+import jax
+import jax.numpy as jnp
 import numpy as np
+
+from prjax.config import config_to_dict
+from prjax.errors import OutputError, UsageError
+from prjax.model import INFERENCE_KEYS, forward
+from prjax.paths import absolute
 
 FORMAT = "prjax-jaxexport"
 VERSION = 1
 
-__all__ = ["ExportedModel", "export_checkpoint", "load_exported", "main", "save_exported"]
+__all__ = ["ExportedModel", "export_checkpoint", "load_exported", "save_exported"]
 
 
 def export_checkpoint(ck, height: int, width: int, platforms: Sequence[str] | None = None):
-    """``(jax.export.Exported, flat weights, metadata)`` for a :class:`prjax.evaluate.Checkpoint`."""
-    import jax  # noqa: PLC0415
-    import jax.numpy as jnp  # noqa: PLC0415
-    from prjax.evaluate import PRJaxError, _config_dict, forward  # noqa: PLC0415
-
+    """``(jax.export.Exported, flat weights, metadata)`` for a :class:`prjax.checkpoint.Checkpoint`."""
     height, width = int(height), int(width)
     if height < 1 or width < 1:
-        raise PRJaxError(f"--height and --width must be positive, got {height}x{width}")
+        raise UsageError(f"--height and --width must be positive, got {height}x{width}")
     leaves, treedef = jax.tree.flatten(ck.variables)
     model, mc = ck.model, ck.config.model
 
     def infer(weights, rgb, sparse):
-        variables = jax.tree.unflatten(treedef, weights)
-        return forward(model, mc, variables, rgb, sparse)
+        out = forward(model, mc, jax.tree.unflatten(treedef, weights), rgb, sparse)
+        return {k: out[k] for k in INFERENCE_KEYS if k in out}
 
     (b,) = jax.export.symbolic_shape("b")
     specs = ([jax.ShapeDtypeStruct(np.shape(x), jnp.asarray(x).dtype) for x in leaves],
@@ -80,8 +82,8 @@ def export_checkpoint(ck, height: int, width: int, platforms: Sequence[str] | No
     try:
         exp = jax.export.export(jax.jit(infer), platforms=plats)(*specs)
     except ValueError as e:
-        raise PRJaxError(f"export failed: {e}") from e
-    cfg = _config_dict(ck.config)
+        raise UsageError(f"export failed: {e}") from e
+    cfg = config_to_dict(ck.config)
     outputs = _out_names(exp)
     meta = {
         "format": FORMAT, "version": VERSION,
@@ -105,8 +107,6 @@ def export_checkpoint(ck, height: int, width: int, platforms: Sequence[str] | No
 
 
 def _out_names(exp) -> list[str]:
-    import jax  # noqa: PLC0415
-
     dummy = jax.tree.unflatten(exp.out_tree, list(range(len(exp.out_avals))))
     names = []
     for k, i in dummy.items():
@@ -120,17 +120,20 @@ def save_exported(path, exp, weights, meta) -> pathlib.Path:
     try:
         blob = bytes(exp.serialize())
     except ImportError as e:  # jax needs the optional 'flatbuffers' package to serialise
-        raise OSError(f"cannot serialise the export: {e} (pip install flatbuffers)") from e
-    p = pathlib.Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
+        raise OutputError(f"cannot serialise the export: {e} (pip install flatbuffers)") from e
+    p = absolute(path)
     buf = io.BytesIO()
     np.savez(buf, **{f"w{i:05d}": w for i, w in enumerate(weights)})
     tmp = p.with_name(p.name + ".tmp")
-    with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_STORED) as z:
-        z.writestr("metadata.json", json.dumps(meta, indent=2, default=str))
-        z.writestr("exported.bin", blob)
-        z.writestr("weights.npz", buf.getvalue())
-    tmp.replace(p)
+    try:
+        p.parent.mkdir(parents=True, exist_ok=True)
+        with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_STORED) as z:
+            z.writestr("metadata.json", json.dumps(meta, indent=2, default=str))
+            z.writestr("exported.bin", blob)
+            z.writestr("weights.npz", buf.getvalue())
+        tmp.replace(p)
+    except OSError as e:
+        raise OutputError(f"cannot write the export {p}: {e}") from e
     return p
 
 
@@ -138,8 +141,6 @@ class ExportedModel:
     """A deserialised export: ``model(rgb, sparse) -> dict`` of numpy-convertible arrays."""
 
     def __init__(self, exported, weights, metadata: dict):
-        import jax  # noqa: PLC0415
-
         self.exported = exported
         self.weights = [jax.numpy.asarray(w) for w in weights]
         self.metadata = metadata
@@ -162,10 +163,8 @@ class ExportedModel:
 
 
 def load_exported(path) -> ExportedModel:
-    """Read an export written by :func:`save_exported` (needs only jax and numpy)."""
-    import jax  # noqa: PLC0415
-
-    p = pathlib.Path(path)
+    """Read an export written by :func:`save_exported` (the format needs only jax and numpy)."""
+    p = absolute(path)
     if not p.is_file():
         raise FileNotFoundError(f"no exported model at {p}")
     try:
@@ -181,42 +180,7 @@ def load_exported(path) -> ExportedModel:
     return ExportedModel(jax.export.deserialize(bytearray(blob)), weights, meta)
 
 
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
-        prog="python -m prjax.export",
-        description="Serialise the PR-Net inference function (jax.export, StableHLO, symbolic batch) "
-                    "with its weights and metadata into one file.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    p.add_argument("--checkpoint", required=True, help="training work directory or checkpoint step dir")
-    p.add_argument("--which", default="best", choices=("best", "latest"))
-    p.add_argument("--config", help="config file; default: the config.json saved by training")
-    p.add_argument("--out", required=True, help="output file, e.g. model.jaxexport")
-    p.add_argument("--height", type=int, required=True, help="frame height of this export")
-    p.add_argument("--width", type=int, required=True, help="frame width of this export")
-    p.add_argument("--platforms", default="", help="comma-separated, e.g. cpu,cuda (default: current backend)")
-    p.add_argument("--traceback", action="store_true", help="show the Python trace on errors")
-    return p
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    from prjax.evaluate import checkpoint_and_config, run_cli, split_config_overrides  # noqa: PLC0415
-
-    argv = sys.argv[1:] if argv is None else list(argv)
-
-    def body():
-        rest, overrides = split_config_overrides(argv)
-        args = build_parser().parse_args(rest)
-        ck = checkpoint_and_config(args.checkpoint, args.config, overrides, args.which)
-        plats = [s.strip() for s in args.platforms.split(",") if s.strip()] or None
-        exp, weights, meta = export_checkpoint(ck, args.height, args.width, plats)
-        p = save_exported(args.out, exp, weights, meta)
-        print(f"wrote {p} ({p.stat().st_size / 1e6:.1f} MB): {meta['model']} step {meta['step']}, "
-              f"inputs rgb (b, {args.height}, {args.width}, 3), sparse (b, {args.height}, {args.width}, 1), "
-              f"batch symbolic, platforms {meta['platforms']}")
-        return 0
-
-    return run_cli(body, "--traceback" in argv)
-
-
 if __name__ == "__main__":
+    from prjax.tools.export import main  # noqa: PLC0415 -- python -m prjax.export; tools imports this module
+
     sys.exit(main())

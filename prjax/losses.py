@@ -114,15 +114,3 @@ def _regression_loss(depth, gt):
     denom = jnp.maximum(jnp.sum(valid), 1.0)
     l1 = _masked_mean(jnp.abs(gt - depth.astype(jnp.float32)), valid, denom)
     return l1, {"loss": l1, "depth_l1": l1}
-
-
-def compute_loss(outputs: dict, gt, planes, loss_config, model_config):
-    """Dispatch on ``model_config.name``: ``"prnet"`` -> :func:`pr_loss`, ``"regression"`` -> :func:`regression_loss`."""
-    name = model_config.name
-    if name == "prnet":
-        return pr_loss(outputs, gt, planes, num_planes=int(model_config.num_planes),
-                       ce_weight=float(loss_config.ce_weight),
-                       use_confidence=bool(loss_config.use_confidence))
-    if name == "regression":
-        return regression_loss(outputs, gt)
-    raise ValueError(f"unknown model name {name!r}; expected 'prnet' or 'regression'")

@@ -29,13 +29,18 @@ the heads are cast to float32 and the guided filter, softmax and depth run in fl
 """
 from __future__ import annotations
 
-from typing import Any
+import dataclasses
+import functools
+from typing import Any, Callable
 
 import flax.linen as nn
+import jax
 import jax.numpy as jnp
+import ml_collections
 
 from prjax import depth as depth_lib
 from prjax import guided_filter as gf_lib
+from prjax import losses
 from prjax import pr
 from prjax.layers import ConvBNReLU, DeconvBNReLU, ResNet18Encoder, check_conv_impl, conv_init
 
@@ -197,16 +202,102 @@ def parse_dtype(name) -> Any:
         raise ValueError(f"model.dtype must be one of {sorted(_DTYPES)}, got {name!r}") from None
 
 
+def _prnet(model_config, dtype, conv_impl) -> nn.Module:
+    return PRNet(num_planes=int(model_config.num_planes), use_guided_filter=bool(model_config.guided_filter),
+                 gf_radius=int(model_config.gf_radius), gf_eps=float(model_config.gf_eps), dtype=dtype,
+                 conv_impl=conv_impl)
+
+
+def _prnet_loss(outputs, gt, planes, loss_config, model_config):
+    return losses.pr_loss(outputs, gt, planes, num_planes=int(model_config.num_planes),
+                          ce_weight=float(loss_config.ce_weight), use_confidence=bool(loss_config.use_confidence))
+
+
+def _regression(model_config, dtype, conv_impl) -> nn.Module:
+    return RegressionNet(dtype=dtype, conv_impl=conv_impl)
+
+
+def _regression_loss(outputs, gt, planes, loss_config, model_config):
+    return losses.regression_loss(outputs, gt)
+
+
+@dataclasses.dataclass(frozen=True)
+class ModelEntry:
+    """One registered network: ``build(model_config, dtype, conv_impl) -> nn.Module`` and its training
+    loss ``loss(outputs, gt, planes, loss_config, model_config) -> (loss, terms)``."""
+    build: Callable
+    loss: Callable
+
+
+# The model registry: config.model.name -> its entry.
+MODELS = {"prnet": ModelEntry(_prnet, _prnet_loss), "regression": ModelEntry(_regression, _regression_loss)}
+
+
+def _entry(model_config) -> ModelEntry:
+    name = model_config.name
+    if name not in MODELS:
+        raise ValueError(f"model.name must be one of {tuple(MODELS)}, got {name!r}")
+    return MODELS[name]
+
+
+def compute_loss(outputs: dict, gt, planes, loss_config, model_config):
+    """The training loss of the network ``model_config.name`` names -> ``(loss, terms)``."""
+    return _entry(model_config).loss(outputs, gt, planes, loss_config, model_config)
+
+
 def build_model(model_config) -> nn.Module:
     """The network described by ``config.model`` (name, num_planes, guided_filter, gf_radius, gf_eps, dtype,
     conv_impl)."""
-    name = model_config.name
+    entry = _entry(model_config)
     dtype = parse_dtype(model_config.get("dtype", "float32"))
     conv_impl = check_conv_impl(model_config.get("conv_impl", DEFAULT_CONV_IMPL))
-    if name == "prnet":
-        return PRNet(num_planes=int(model_config.num_planes), use_guided_filter=bool(model_config.guided_filter),
-                     gf_radius=int(model_config.gf_radius), gf_eps=float(model_config.gf_eps), dtype=dtype,
-                     conv_impl=conv_impl)
-    if name == "regression":
-        return RegressionNet(dtype=dtype, conv_impl=conv_impl)
-    raise ValueError(f"model.name must be 'prnet' or 'regression', got {name!r}")
+    return entry.build(model_config, dtype, conv_impl)
+
+
+# ============================================================================ the forward pass
+def planes_for(sparse, model_config):
+    """The depth planes ``(B, D)`` of each sample, from its sparse input (sec. 3.1, ``pr.make_planes``)."""
+    return pr.make_planes(sparse, int(model_config.num_planes), model_config.plane_setup,
+                          float(model_config.min_depth), float(model_config.max_depth))
+
+
+def forward(model, model_config, variables, rgb, sparse, *, train: bool = False, mutable=False):
+    """The one forward pass of prjax (training, validation, evaluation, prediction, export).
+
+    The planes are computed inside from the sparse input (:func:`planes_for`); the outputs are the
+    model's (``OUTPUT_KEYS`` for PR-Net, ``depth`` for the regression baseline) plus ``planes``.
+    ``train=True`` normalises with batch statistics; with ``mutable=["batch_stats"]`` the result is
+    ``(outputs, updated variables)`` as from ``Module.apply``.
+    """
+    planes = planes_for(sparse, model_config) if model_config.name == "prnet" else None
+    res = model.apply(variables, rgb, sparse, planes, train=train, mutable=mutable)
+    outputs, new_vars = res if mutable else (res, None)
+    outputs = dict(outputs)
+    if planes is not None:
+        outputs["planes"] = planes
+    return (outputs, new_vars) if mutable else outputs
+
+
+INFERENCE_KEYS = ("depth", "plane_index", "confidence", "planes")
+
+
+@functools.lru_cache(maxsize=None)
+def _inference_fn(model_config: ml_collections.FrozenConfigDict) -> Callable:
+    model = build_model(model_config)
+
+    @jax.jit
+    def infer(variables, rgb, sparse):
+        out = forward(model, model_config, variables, rgb, sparse)
+        return {k: out[k] for k in INFERENCE_KEYS if k in out}
+
+    return infer
+
+
+def inference_fn(model_config) -> Callable:
+    """``f(variables, rgb (B,H,W,3), sparse (B,H,W,1)) -> dict``, jit-compiled, eval mode.
+
+    PR-Net: ``depth``, ``plane_index``, ``confidence`` (B,H,W,1) and ``planes`` (B,D); the regression
+    baseline: ``depth``. One function per model config (cached), compiled once per input shape; the
+    variables are an argument, so every checkpoint of one config shares it.
+    """
+    return _inference_fn(ml_collections.FrozenConfigDict(model_config))

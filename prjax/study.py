@@ -37,7 +37,6 @@ the real-frame section and the pictures); ``--keep_checkpoints`` keeps all.
 """
 from __future__ import annotations
 
-import argparse
 import copy
 import dataclasses
 import datetime
@@ -46,7 +45,6 @@ import math
 import os
 import pathlib
 import platform
-import shlex
 import shutil
 import subprocess
 import sys
@@ -54,10 +52,23 @@ import time
 import traceback
 from typing import Any, Iterable, Mapping, Sequence
 
+import cv2
+import jax
+import jax.numpy as jnp
+import matplotlib
 import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
 
-from prjax import enable_compilation_cache
-from prjax.config import load_config_module
+from prjax import baselines as bl
+from prjax import checkpoint as ckpt_lib
+from prjax import evaluate as ev
+from prjax import train, viz
+from prjax.config import config_to_dict, load_config_module
+from prjax.errors import CheckpointError, UsageError
+from prjax.model import inference_fn
+from prjax.paths import absolute
+from prjax.train import fmt_time, read_jsonl
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 DEFAULT_REALDATA = pathlib.Path(os.environ.get("PRJAX_REALDATA", REPO.parent / "shared" / "realdata"))
@@ -91,6 +102,8 @@ VARIANTS: tuple[Variant, ...] = (
             (("loss.use_confidence", False),), 0.122),
     Variant("regression", "direct regression", "same encoder-decoder, regresses depth (L1)",
             (("model.name", "regression"),), None),
+    Variant("linear", "linear interpolation", "Delaunay-barycentric interpolation of the points, no training",
+            (), None, trained=False, baseline="linear"),
     Variant("classical", "classical fill", "IP-Basic-style morphological fill, no training", (), None,
             trained=False, baseline="classical"),
     Variant("nearest", "nearest neighbour", "nearest sparse point, no training", (), None,
@@ -126,6 +139,7 @@ CLAIMS: tuple[Claim, ...] = (
     Claim("confidence-guided residual loss helps", "full", "no_conf"),
     Claim("PR-Net better than direct regression", "full", "regression",
           "the paper's premise (no number in the table)"),
+    Claim("PR-Net better than linear interpolation", "full", "linear", "not in the paper"),
     Claim("PR-Net better than the classical fill", "full", "classical", "not in the paper"),
 )
 
@@ -137,7 +151,7 @@ def parse_variants(text: str | None) -> list[str]:
     keys = [k.strip() for k in text.split(",") if k.strip()]
     bad = [k for k in keys if k not in VARIANT_BY_KEY]
     if bad:
-        raise ValueError(f"unknown variant(s) {bad}; expected some of {[v.key for v in VARIANTS]}")
+        raise UsageError(f"unknown variant(s) {bad}; expected some of {[v.key for v in VARIANTS]}")
     return [v.key for v in VARIANTS if v.key in keys]
 
 
@@ -147,9 +161,9 @@ def parse_seeds(text: str | None, default: Sequence[int]) -> list[int]:
     try:
         seeds = [int(s) for s in text.split(",") if s.strip()]
     except ValueError:
-        raise ValueError(f"--seeds must be comma-separated integers, got {text!r}") from None
+        raise UsageError(f"--seeds must be comma-separated integers, got {text!r}") from None
     if not seeds or len(set(seeds)) != len(seeds):
-        raise ValueError(f"--seeds must name distinct integers, got {text!r}")
+        raise UsageError(f"--seeds must name distinct integers, got {text!r}")
     return seeds
 
 
@@ -200,10 +214,6 @@ def eval_config(base, settings):
     return c
 
 
-def config_dict(cfg) -> dict:
-    return json.loads(cfg.to_json_best_effort())
-
-
 # ============================================================================ running
 QUICK_XLA_FLAGS = "--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"
 
@@ -228,11 +238,10 @@ def fast_compile_flags() -> bool:
 
 
 def _checkpoint_exists(workdir: pathlib.Path) -> bool:
-    from prjax import evaluate as ev  # noqa: PLC0415
     try:
-        ev.resolve_checkpoint(workdir, "latest")
+        ckpt_lib.resolve_checkpoint(workdir, "latest")
         return True
-    except ev.PRJaxError:
+    except CheckpointError:
         return False
 
 
@@ -244,14 +253,12 @@ def run_variant_seed(variant: Variant, seed: int, base, settings, out: pathlib.P
     ``metrics`` (SI, mean over the held-out images), ``train_seconds``, ``compile_seconds``,
     ``eval_seconds``, ``steps``; or ``error`` (a message) when the run failed.
     """
-    from prjax import evaluate as ev  # noqa: PLC0415
-    from prjax import train  # noqa: PLC0415
 
     cfg = variant_config(base, variant, seed)
     ecfg = eval_config(base, settings)
     workdir = out / "runs" / variant.key / f"seed{seed}"
     result_path = workdir / "result.json"
-    want = {"config": config_dict(cfg), "eval": config_dict(ecfg.data) | {"seed": ecfg.seed}}
+    want = {"config": config_to_dict(cfg), "eval": config_to_dict(ecfg.data) | {"seed": ecfg.seed}}
     if fresh and workdir.exists():
         shutil.rmtree(workdir)
     if result_path.is_file():
@@ -277,7 +284,7 @@ def run_variant_seed(variant: Variant, seed: int, base, settings, out: pathlib.P
         rec.update(train_seconds=float(summary["seconds"]), compile_seconds=summary.get("compile_seconds"),
                    steps=int(summary["step"]), final_train=summary.get("train", {}))
         t1 = time.time()
-        ck = ev.load_checkpoint(workdir, None, "latest")
+        ck = ckpt_lib.load_checkpoint(workdir, None, "latest")
         res = ev.evaluate(ecfg, ck, baselines=(), out_dir=workdir / "eval_common",
                           batch_size=int(settings.eval_batch), verbose=False)
         m = res["methods"]["prnet" if ck.name == "prnet" else "regression"]
@@ -287,7 +294,7 @@ def run_variant_seed(variant: Variant, seed: int, base, settings, out: pathlib.P
         rec.update(error=f"{type(e).__name__}: {e}", traceback=traceback.format_exc(limit=8))
         say(f"[study] {variant.key} seed {seed} FAILED: {rec['error']}")
     rec["seconds"] = time.time() - t0
-    result_path.write_text(json.dumps(rec, indent=2, default=_json_default))
+    result_path.write_text(json.dumps(rec, indent=2, default=ev.json_default))
     if "error" not in rec and not keep_checkpoint:
         for sub in ("checkpoints", "best"):
             shutil.rmtree(workdir / sub, ignore_errors=True)
@@ -296,7 +303,6 @@ def run_variant_seed(variant: Variant, seed: int, base, settings, out: pathlib.P
 
 def run_baselines(keys: Sequence[str], base, settings, out: pathlib.Path) -> dict[str, dict]:
     """Score the learning-free baselines on the common held-out set -> {key: result record}."""
-    from prjax import evaluate as ev  # noqa: PLC0415
 
     methods = [VARIANT_BY_KEY[k].baseline for k in keys]
     if not methods:
@@ -401,8 +407,6 @@ def rank_of_full(summary: Mapping[str, dict]) -> tuple[int, int] | None:
 
 # ============================================================================ plots and pictures
 def _figure(w, h):
-    from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: PLC0415
-    from matplotlib.figure import Figure  # noqa: PLC0415
 
     fig = Figure(figsize=(w, h), dpi=90)
     FigureCanvasAgg(fig)
@@ -462,9 +466,7 @@ def plot_rmse(summary: Mapping[str, dict], path) -> pathlib.Path:
 
 def plot_training_curves(run_dirs: Mapping[str, Sequence], path) -> pathlib.Path:
     """Training loss (each variant's own objective) and train depth L1 vs step, mean over seeds."""
-    import matplotlib  # noqa: PLC0415
 
-    from prjax.train import read_jsonl  # noqa: PLC0415
 
     fig = _figure(12.5, 4.0)
     axes = [fig.add_subplot(1, 2, i + 1) for i in range(2)]
@@ -508,7 +510,6 @@ def plot_training_curves(run_dirs: Mapping[str, Sequence], path) -> pathlib.Path
 
 def _upscale(img: np.ndarray, max_width: int = 620) -> np.ndarray:
     """Small panels x2 (nearest) for readability; large ones shrunk to ``max_width``."""
-    import cv2  # noqa: PLC0415
 
     h, w = img.shape[:2]
     if w * 2 <= max_width:
@@ -529,7 +530,6 @@ def _enlarge(a, k: int):
 
 def _panel(frame: dict, pred, plane_index=None, confidence=None, num_planes=None, tile_width: int = 192,
            max_width: int = 620) -> np.ndarray:
-    from prjax import viz  # noqa: PLC0415
 
     k = max(1, tile_width // int(np.shape(frame["rgb"])[1]))
     panel = viz.prediction_panel(
@@ -541,11 +541,8 @@ def _panel(frame: dict, pred, plane_index=None, confidence=None, num_planes=None
 
 def save_sample_panel(ck, frame: dict, path, max_width: int = 620) -> pathlib.Path:
     """viz.prediction_panel of checkpoint ``ck`` on one frame (rgb, sparse, gt) -> PNG."""
-    import jax.numpy as jnp  # noqa: PLC0415
-    from prjax import evaluate as ev  # noqa: PLC0415
-    from prjax import viz  # noqa: PLC0415
 
-    fn = ev.inference_fn(ck.config.model)
+    fn = inference_fn(ck.config.model)
     out = fn(ck.variables, jnp.asarray(frame["rgb"][None]), jnp.asarray(frame["sparse"][None]))
     pr = ck.name == "prnet"
     panel = _panel(frame, np.asarray(out["depth"][0]),
@@ -556,11 +553,9 @@ def save_sample_panel(ck, frame: dict, path, max_width: int = 620) -> pathlib.Pa
 
 
 def save_baseline_panel(frame: dict, path, max_width: int = 620) -> pathlib.Path:
-    from prjax import baselines as bl  # noqa: PLC0415
-    from prjax import viz  # noqa: PLC0415
 
     s = frame["sparse"]
-    pred = bl.classical_fill(s, max_depth=max(100.0, 1.1 * float(np.max(s)) + 1.0))
+    pred = bl.BASELINES["classical"](s)
     return viz.save_png(path, _panel(frame, pred, max_width=max_width))
 
 
@@ -590,7 +585,6 @@ def real_data_sets(root: pathlib.Path, model_config_hw: tuple[int, int], num_spa
 def evaluate_real(sets: Sequence[dict], base, full_ck, reg_ck, out: pathlib.Path, images_dir: pathlib.Path | None,
                   max_images: int = 0, say=print) -> list[dict]:
     """prjax.evaluate.evaluate of the networks + classical/nearest/mean-sparse on each real set."""
-    from prjax import evaluate as ev  # noqa: PLC0415
 
     rows = []
     for s in sets:
@@ -605,7 +599,7 @@ def evaluate_real(sets: Sequence[dict], base, full_ck, reg_ck, out: pathlib.Path
             ck, reg = reg, None
         t0 = time.time()
         try:
-            res = ev.evaluate(cfg, ck, regression=reg, baselines=("classical", "nearest", "mean_sparse"),
+            res = ev.evaluate(cfg, ck, regression=reg, baselines=ev.BASELINE_METHODS,
                               out_dir=out / "real" / s["key"], batch_size=1, max_images=max_images,
                               verbose=False)
         except Exception as e:  # noqa: BLE001
@@ -632,25 +626,6 @@ def _f(x, fmt="{:.4f}"):
     if x is None or (isinstance(x, float) and not math.isfinite(x)):
         return "n/a"
     return fmt.format(x)
-
-
-def _json_default(x):
-    if isinstance(x, (np.floating, np.integer)):
-        return x.item()
-    if isinstance(x, np.ndarray):
-        return x.tolist()
-    if isinstance(x, pathlib.Path):
-        return str(x)
-    return str(x)
-
-
-def _fmt_secs(s: float | None) -> str:
-    if s is None:
-        return "n/a"
-    s = int(round(s))
-    h, r = divmod(s, 3600)
-    m, sec = divmod(r, 60)
-    return f"{h}h{m:02d}m{sec:02d}s" if h else f"{m}m{sec:02d}s"
 
 
 def results_table(summary: Mapping[str, dict]) -> list[str]:
@@ -790,9 +765,9 @@ def write_report(path, *, summary, comparisons, settings_text: list[str], comman
         "Written by `prjax/study.py`; do not edit by hand - re-run the command below.",
         "",
         f"- command: `{command}`",
-        f"- wall time of this invocation: {_fmt_secs(wall_seconds)}"
-        + (f"; the {len(run_seconds)} trained runs took {_fmt_secs(sum(run_seconds))} in total (mean "
-           f"{_fmt_secs(float(np.mean(run_seconds)))} per run incl. compilation and scoring; a reused run "
+        f"- wall time of this invocation: {fmt_time(wall_seconds)}"
+        + (f"; the {len(run_seconds)} trained runs took {fmt_time(sum(run_seconds))} in total (mean "
+           f"{fmt_time(float(np.mean(run_seconds)))} per run incl. compilation and scoring; a reused run "
            "counts the time it took when it was trained)" if len(run_seconds) else ""),
         f"- date: {datetime.datetime.now().strftime('%Y-%m-%d %H:%M')}; host: {platform.node()}, "
         f"{os.cpu_count()} CPU(s), {_backend()}; git: {_git_rev()}",
@@ -869,7 +844,6 @@ def write_report(path, *, summary, comparisons, settings_text: list[str], comman
 
 def _backend() -> str:
     try:
-        import jax  # noqa: PLC0415
         return f"jax {jax.__version__} on {jax.default_backend()} ({jax.device_count()} device(s))"
     except Exception:  # noqa: BLE001
         return "jax n/a"
@@ -911,44 +885,17 @@ def settings_lines(base, settings, seeds, variants, quick: bool) -> list[str]:
 
 
 # ============================================================================ main
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m prjax.study", description=__doc__.split("\n\n")[0],
-                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    p.add_argument("--quick", action="store_true", help="CI-size smoke run: 1 seed, 3 steps, 48x32 images")
-    p.add_argument("--variants", default="all",
-                   help=f"comma-separated subset of {','.join(v.key for v in VARIANTS)}")
-    p.add_argument("--seeds", default=None, help="comma-separated seeds (default 0,1,2; --quick: 0)")
-    p.add_argument("--steps", type=int, default=0,
-                   help="training steps per run (default: configs/study.py's; rounded to whole epochs)")
-    p.add_argument("--out", default=None,
-                   help="artefact folder (run work directories, study.json); default study_out, "
-                        "--quick: study_out/quick (so a smoke run never replaces the runs of a full one)")
-    p.add_argument("--report", default=None,
-                   help="path of the report, its images go to a 'study/' folder beside it; default "
-                        "STUDY.md in the repository, --quick: <out>/STUDY.md (the committed report stays)")
-    p.add_argument("--realdata", default=str(DEFAULT_REALDATA), help="folder of the real frames")
-    p.add_argument("--no_real", action="store_true", help="skip the real-frame section")
-    p.add_argument("--real_max_images", type=int, default=0, help="real frames per set (0 = all)")
-    p.add_argument("--optimized_compile", action="store_true",
-                   help="--quick: compile with XLA's normal optimisation (default there: fast compilation)")
-    p.add_argument("--fresh", action="store_true", help="retrain every run even if a finished one is in --out")
-    p.add_argument("--keep_checkpoints", action="store_true",
-                   help="keep every run's checkpoints (default: only the first seed's full and regression)")
-    return p
-
-
 def output_paths(out: str | None, report: str | None, *, quick: bool) -> tuple[pathlib.Path, pathlib.Path]:
     """The artefact folder and the report path; a --quick run defaults to its own folder and report."""
-    out_p = pathlib.Path(out or ("study_out/quick" if quick else "study_out")).expanduser().resolve()
-    report_p = pathlib.Path(report) if report else (out_p / "STUDY.md" if quick else REPO / "STUDY.md")
-    return out_p, report_p.expanduser().resolve()
+    out_p = absolute(out or ("study_out/quick" if quick else "study_out"))
+    report_p = absolute(report) if report else (out_p / "STUDY.md" if quick else REPO / "STUDY.md")
+    return out_p, report_p
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    argv = sys.argv[1:] if argv is None else list(argv)
-    args = build_parser().parse_args(argv)
+def run_study(args, command: str) -> int:
+    """The whole study (see the module docstring) with the options of ``python -m prjax.study``
+    (:mod:`prjax.tools.study`): train, score, aggregate, plot, write the report."""
     t_start = time.time()
-    command = shlex.join(["python", "-m", "prjax.study"] + argv)
     keys = parse_variants(args.variants)
     base, settings = load_study_config()
     if args.quick:
@@ -963,7 +910,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     img_dir = report.parent / IMAGE_DIR_NAME
     img_dir.mkdir(parents=True, exist_ok=True)
-    enable_compilation_cache()
 
     def say(*a):
         print(*a, flush=True)
@@ -985,8 +931,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         done_seconds.append(time.time() - t0)
         eta = np.mean(done_seconds) * (len(jobs) - i - 1)
         msg = f"rmse {rec['metrics']['rmse']:.4f}" if "metrics" in rec else "failed"
-        say(f"[study] run {i + 1}/{len(jobs)} {k} seed {s}: {msg} in {_fmt_secs(done_seconds[-1])}; "
-            f"elapsed {_fmt_secs(time.time() - t_start)}, ETA {_fmt_secs(eta)}")
+        say(f"[study] run {i + 1}/{len(jobs)} {k} seed {s}: {msg} in {fmt_time(done_seconds[-1])}; "
+            f"elapsed {fmt_time(time.time() - t_start)}, ETA {fmt_time(eta)}")
     if untrained:
         for k, rec in run_baselines(untrained, base, settings, out).items():
             results[k].append(rec)
@@ -1011,14 +957,13 @@ def main(argv: Sequence[str] | None = None) -> int:
             images["curves"] = rel(plot_training_curves(run_dirs, img_dir / "training_curves.png"))
         except Exception as e:  # noqa: BLE001
             say(f"[study] training-curve plot failed: {e}")
-    from prjax import evaluate as ev  # noqa: PLC0415
 
     cks = {}
     for k in ("full", "regression"):
         rec = next((r for r in results.get(k, []) if r.get("seed") == seeds[0] and "error" not in r), None)
         if rec is not None:
             try:
-                cks[k] = ev.load_checkpoint(rec["workdir"], None, "latest")
+                cks[k] = ckpt_lib.load_checkpoint(rec["workdir"], None, "latest")
             except Exception as e:  # noqa: BLE001
                 say(f"[study] cannot load {k} seed {seeds[0]}: {e}")
     ecfg = eval_config(base, settings)
@@ -1037,7 +982,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     # ---- real frames
     real, real_note = None, None
-    realroot = pathlib.Path(args.realdata).expanduser()
+    realroot = absolute(args.realdata)
     if args.no_real:
         real_note = "Skipped (`--no_real`)."
     elif not realroot.is_dir():
@@ -1068,10 +1013,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     (out / "study.json").write_text(json.dumps(
         {"command": command, "wall_seconds": wall, "summary": summary, "comparisons": comparisons,
          "results": results, "real": real, "real_note": real_note, "images": images,
-         "base_config": config_dict(base), "settings": settings.to_dict()}, indent=2, default=_json_default))
-    say(f"[study] wrote {path} and {out / 'study.json'} in {_fmt_secs(wall)}")
+         "base_config": config_to_dict(base), "settings": settings.to_dict()}, indent=2, default=ev.json_default))
+    say(f"[study] wrote {path} and {out / 'study.json'} in {fmt_time(wall)}")
     return 0
 
 
 if __name__ == "__main__":
+    from prjax.tools.study import main  # noqa: PLC0415 -- python -m prjax.study; tools imports this module
+
     sys.exit(main())

@@ -43,12 +43,12 @@ processes; resume with the same number of processes.
 from __future__ import annotations
 
 import collections
+import dataclasses
 import functools
 import json
 import logging
 import math
 import os
-import pathlib
 import sys
 import time
 from typing import Any
@@ -58,21 +58,28 @@ import jax.numpy as jnp
 import ml_collections
 import numpy as np
 import optax
-from flax import serialization
+from flax import jax_utils, serialization
 from flax.training import train_state
+from jax.experimental import multihost_utils
 from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
+from tqdm import tqdm
 
 from prjax import checkpoint as ckpt_lib
+from prjax import metrics as metrics_lib
+from prjax import model as model_lib
+from prjax import pr, viz
+from prjax.config import config_to_dict, validate_config
+from prjax.data import pipeline
+from prjax.errors import ConfigError, DataError, NonFiniteLossError, OutputError
+from prjax.paths import absolute
 
 log = logging.getLogger("prjax.train")
 
 AXIS = "batch"                     # pmap axis name / mesh axis name
-MODEL_NAMES = ("prnet", "regression")
-DATASETS = ("synthetic", "nyu", "kitti", "folder")
-SPARSE_MODES = ("uniform", "lidar", "given")
-PARALLEL_MODES = ("pmap", "sharding")
-PLANE_SETUPS = ("UR", "UA", "DR", "DA")   # prjax.pr.SETUPS (checked equal in validate_config)
-DTYPES = ("float32", "bfloat16", "float16")
+# The host runs at most this many steps ahead of the device: enough to keep the device busy,
+# without holding an unbounded queue of batches (no per-step host sync: metrics stay on the
+# device until the next log step).
+MAX_STEPS_AHEAD = 2
 
 # How often each step function has been traced (a retrace means a recompile;
 # tests assert it stays at one per built task).
@@ -83,99 +90,6 @@ class TrainState(train_state.TrainState):
     """params, opt_state, step (from flax) + BatchNorm statistics + the run's base PRNG key."""
     batch_stats: Any
     rng: jax.Array
-
-
-class ConfigError(ValueError):
-    """An invalid config, reported by :func:`validate_config` before anything compiles."""
-
-
-class NonFiniteLossError(FloatingPointError):
-    """The training loss became NaN/inf; the run stopped without saving that state."""
-
-
-# ============================================================================ config
-def validate_config(config: ml_collections.ConfigDict, *, num_devices: int | None = None,
-                    num_processes: int | None = None) -> None:
-    """Raise :class:`ConfigError` (a ``ValueError``) naming the field(s) of every config error.
-
-    Checks value ranges and names (model, plane setup, dataset, sparse mode,
-    parallel mode, dtype), that the global batch splits evenly over processes
-    and devices, and that a real dataset's ``data.path`` exists. Unknown
-    fields are already rejected by the locked ConfigDict.
-    """
-    from prjax import pr  # noqa: PLC0415 -- the single source of plane setups
-
-    errors = []
-
-    def need(cond, msg):
-        if not cond:
-            errors.append(msg)
-
-    m, d, o = config.model, config.data, config.optim
-    need(m.name in MODEL_NAMES, f"model.name={m.name!r}: unknown model; expected one of {MODEL_NAMES}")
-    need(m.plane_setup in tuple(pr.SETUPS),
-         f"model.plane_setup={m.plane_setup!r}: unknown plane setup; expected one of {tuple(pr.SETUPS)}")
-    need(isinstance(m.num_planes, int) and m.num_planes >= 2,
-         f"model.num_planes={m.num_planes!r}: need an int >= 2")
-    need(0 <= m.min_depth < m.max_depth,
-         f"model.min_depth={m.min_depth}, model.max_depth={m.max_depth}: need 0 <= min_depth < max_depth")
-    need(m.plane_setup not in ("DR", "DA") or m.min_depth > 0,
-         f"model.min_depth={m.min_depth}: disparity setups need min_depth > 0")
-    need(m.dtype in DTYPES, f"model.dtype={m.dtype!r}: expected one of {DTYPES}")
-    need(isinstance(m.gf_radius, int) and m.gf_radius >= 1, f"model.gf_radius={m.gf_radius!r}: need an int >= 1")
-    need(m.gf_eps > 0, f"model.gf_eps={m.gf_eps}: need > 0")
-    need(0 <= config.loss.ce_weight, f"loss.ce_weight={config.loss.ce_weight}: need >= 0")
-
-    need(d.dataset in DATASETS, f"data.dataset={d.dataset!r}: unknown dataset; expected one of {DATASETS}")
-    need(d.sparse in SPARSE_MODES, f"data.sparse={d.sparse!r}: expected one of {SPARSE_MODES}")
-    need(d.height > 0 and d.width > 0, f"data.height/width={d.height}x{d.width}: need positive sizes")
-    need(d.num_sparse > 0 or d.sparse == "given", f"data.num_sparse={d.num_sparse}: need > 0")
-    need(d.prefetch >= 0 and d.num_workers >= 1,
-         f"data.prefetch={d.prefetch}, data.num_workers={d.num_workers}: need prefetch >= 0, num_workers >= 1")
-    if d.dataset == "synthetic":
-        need(d.scene in ("indoor", "outdoor"), f"data.scene={d.scene!r}: expected 'indoor' or 'outdoor'")
-        need(d.train_size > 0, f"data.train_size={d.train_size}: need > 0 for synthetic data")
-        need(d.val_size > 0, f"data.val_size={d.val_size}: need > 0 for synthetic data")
-        need(d.sparse != "given", "data.sparse='given' needs a dataset with sparse input on disk, not synthetic")
-    elif d.dataset in DATASETS:
-        if not d.path:
-            errors.append(f"data.path is empty: {d.dataset} needs its dataset root, "
-                          f"e.g. --config.data.path=/path/to/{d.dataset}")
-        elif not os.path.isdir(os.path.expanduser(d.path)):
-            errors.append(f"data.path={d.path!r}: no such directory (dataset {d.dataset})")
-
-    need(o.lr > 0, f"optim.lr={o.lr}: need > 0")
-    need(0 <= o.b1 < 1 and 0 <= o.b2 < 1, f"optim.b1={o.b1}, optim.b2={o.b2}: need values in [0, 1)")
-    need(o.weight_decay >= 0, f"optim.weight_decay={o.weight_decay}: need >= 0")
-    need(0 < o.decay_factor <= 1, f"optim.decay_factor={o.decay_factor}: need 0 < factor <= 1")
-    need(o.decay_every_epochs >= 1, f"optim.decay_every_epochs={o.decay_every_epochs}: need >= 1")
-
-    need(config.num_epochs >= 1, f"num_epochs={config.num_epochs}: need >= 1")
-    need(config.max_steps >= 0, f"max_steps={config.max_steps}: need >= 0 (0 = no limit)")
-    need(config.log_every_steps >= 1, f"log_every_steps={config.log_every_steps}: need >= 1")
-    need(config.checkpoint_every_steps >= 0,
-         f"checkpoint_every_steps={config.checkpoint_every_steps}: need >= 0 (0 = epoch ends only)")
-    need(config.keep_checkpoints >= 1, f"keep_checkpoints={config.keep_checkpoints}: need >= 1")
-    need(config.eval_every_epochs >= 1, f"eval_every_epochs={config.eval_every_epochs}: need >= 1")
-    need(config.num_val_pictures >= 0, f"num_val_pictures={config.num_val_pictures}: need >= 0")
-    need(config.eval_max_depth >= 0, f"eval_max_depth={config.eval_max_depth}: need >= 0 (0 = no cap)")
-    need(config.parallel in PARALLEL_MODES,
-         f"parallel={config.parallel!r}: expected one of {PARALLEL_MODES}")
-
-    n_proc = jax.process_count() if num_processes is None else num_processes
-    n_dev = jax.device_count() if num_devices is None else num_devices
-    if config.batch_size < 1:
-        errors.append(f"batch_size={config.batch_size}: need >= 1")
-    elif config.batch_size % n_dev or config.batch_size % n_proc:
-        errors.append(
-            f"batch_size={config.batch_size} cannot be split evenly over {n_dev} device(s) in "
-            f"{n_proc} process(es); use a multiple of {n_dev} (e.g. --config.batch_size={n_dev * max(1, config.batch_size // n_dev)})")
-    if config.distributed.enabled:
-        dd = config.distributed
-        need(dd.num_processes >= 0, f"distributed.num_processes={dd.num_processes}: need >= 0 (0 = from env)")
-        need(dd.process_id >= -1, f"distributed.process_id={dd.process_id}: need >= -1 (-1 = from env)")
-    if errors:
-        raise ConfigError("invalid config:\n  " + "\n  ".join(errors))
 
 
 # Environment variables read by :func:`maybe_initialize_distributed` (first found wins).
@@ -273,12 +187,6 @@ def make_optimizer(optim_config, schedule: optax.Schedule) -> optax.GradientTran
 
 
 # ========================================================================= the steps
-def compute_planes(sparse, model_config):
-    from prjax import pr  # noqa: PLC0415
-    return pr.make_planes(sparse, int(model_config.num_planes), model_config.plane_setup,
-                          float(model_config.min_depth), float(model_config.max_depth))
-
-
 def create_train_state(config, rng, model, tx, image_size) -> TrainState:
     """Initialise params and BatchNorm statistics on a dummy batch of ``image_size`` (H, W)."""
     h, w = image_size
@@ -288,7 +196,7 @@ def create_train_state(config, rng, model, tx, image_size) -> TrainState:
 
     @jax.jit
     def init(key):
-        planes = compute_planes(sparse, config.model)
+        planes = model_lib.planes_for(sparse, config.model)
         return model.init({"params": key}, rgb, sparse, planes, train=False)
 
     variables = init(init_rng)
@@ -296,19 +204,20 @@ def create_train_state(config, rng, model, tx, image_size) -> TrainState:
                              batch_stats=variables.get("batch_stats", {}), rng=state_rng)
 
 
+class _Applied:
+    """``model_lib.forward`` needs a module with ``apply``; the train state carries only its apply_fn."""
+
+    def __init__(self, apply_fn):
+        self.apply = apply_fn
+
+
 def loss_and_grads(state: TrainState, batch, *, model_config, loss_config):
     """Loss, its terms, the updated BatchNorm statistics and d loss / d params on ``batch`` (train mode)."""
-    from prjax import losses  # noqa: PLC0415
-
-    rng = jax.random.fold_in(state.rng, state.step)  # for stochastic layers; unused by PR-Net now
-    planes = compute_planes(batch["sparse"], model_config)
-
     def loss_fn(params):
-        outputs, new_vars = state.apply_fn(
-            {"params": params, "batch_stats": state.batch_stats},
-            batch["rgb"], batch["sparse"], planes, train=True,
-            mutable=["batch_stats"], rngs={"dropout": rng})
-        loss, terms = losses.compute_loss(outputs, batch["gt"], planes, loss_config, model_config)
+        outputs, new_vars = model_lib.forward(
+            _Applied(state.apply_fn), model_config, {"params": params, "batch_stats": state.batch_stats},
+            batch["rgb"], batch["sparse"], train=True, mutable=["batch_stats"])
+        loss, terms = model_lib.compute_loss(outputs, batch["gt"], outputs.get("planes"), loss_config, model_config)
         return loss, (terms, new_vars.get("batch_stats", {}))
 
     (loss, (terms, batch_stats)), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params)
@@ -352,15 +261,14 @@ def eval_step(state: TrainState, batch, *, model_config, max_depth=None):
     regression baseline reports ``regression`` and ``mean_sparse``.
     """
     TRACE_COUNTS["eval_step"] += 1
-    from prjax import metrics as metrics_lib, pr  # noqa: PLC0415
-
-    planes = compute_planes(batch["sparse"], model_config)
-    outputs = state.apply_fn({"params": state.params, "batch_stats": state.batch_stats},
-                             batch["rgb"], batch["sparse"], planes, train=False)
+    outputs = model_lib.forward(_Applied(state.apply_fn), model_config,
+                                {"params": state.params, "batch_stats": state.batch_stats},
+                                batch["rgb"], batch["sparse"])
     gt, sparse = batch["gt"], batch["sparse"]
     depth = outputs["depth"].astype(jnp.float32)
     preds = {}
     if model_config.name == "prnet":
+        planes = outputs["planes"]
         preds["pr"] = depth
         preds["plane_expectation"] = jnp.sum(
             outputs["probabilities"] * planes[:, None, None, :], axis=-1, keepdims=True)
@@ -383,13 +291,11 @@ def eval_step(state: TrainState, batch, *, model_config, max_depth=None):
 class Task:
     """Model, optimiser and compiled steps for one (config, steps_per_epoch, devices) combination.
 
-    Built once per combination and cached (``build_task``), so several runs in
+    Built once per combination and cached (:func:`build_task`), so several runs in
     one process (tests, resume) share the compiled executables.
     """
 
     def __init__(self, config, steps_per_epoch: int):
-        from prjax import model as model_lib  # noqa: PLC0415
-
         self.config = config
         self.parallel = config.parallel
         self.model = model_lib.build_model(config.model)
@@ -424,7 +330,6 @@ class Task:
     def place_state(self, state: TrainState):
         """Host/single-device state -> the layout the compiled step expects."""
         if self.parallel == "pmap":
-            from flax import jax_utils  # noqa: PLC0415
             return jax_utils.replicate(state, self.local_devices, axis_name=AXIS)
         if jax.process_count() == 1:
             return jax.device_put(state, self.replicated)
@@ -463,35 +368,42 @@ class Task:
         return jax.tree.map(local_rows, tree)
 
     def fetch_metrics(self, metrics) -> dict:
+        """One step's (replicated) scalar metrics -> host floats."""
+        return self.fetch_many([metrics])[0]
+
+    def fetch_many(self, metrics_list) -> list[dict]:
+        """Several steps' metrics -> host floats, in one transfer."""
         if self.parallel == "pmap":
-            return {k: float(np.asarray(v)[0]) for k, v in metrics.items()}
-        return {k: float(np.asarray(v.addressable_data(0))) for k, v in metrics.items()}
+            first = [jax.tree.map(lambda x: x[0], m) for m in metrics_list]
+        else:
+            first = [jax.tree.map(lambda x: x.addressable_data(0), m) for m in metrics_list]
+        return [{k: float(v) for k, v in m.items()} for m in jax.device_get(first)]
 
 
-_TASKS: dict = {}
-
-
-def _task_key(config, steps_per_epoch: int) -> str:
+def _task_key(config) -> ml_collections.FrozenConfigDict:
+    """The config fields a :class:`Task` depends on (runs that differ elsewhere share its compiled steps)."""
     keep = {k: config[k].to_dict() for k in ("model", "loss", "optim")}
-    keep.update(num_epochs=config.num_epochs, parallel=config.parallel, steps_per_epoch=steps_per_epoch,
-                eval_max_depth=config.eval_max_depth, height=config.data.height, width=config.data.width,
-                devices=[d.id for d in jax.devices()])
-    return json.dumps(keep, sort_keys=True, default=str)
+    keep.update(num_epochs=config.num_epochs, parallel=config.parallel, eval_max_depth=config.eval_max_depth,
+                data={"height": config.data.height, "width": config.data.width})
+    return ml_collections.FrozenConfigDict(keep)
+
+
+@functools.lru_cache(maxsize=None)
+def _cached_task(key: ml_collections.FrozenConfigDict, steps_per_epoch: int, devices: tuple) -> Task:
+    return Task(key, steps_per_epoch)
 
 
 def build_task(config, steps_per_epoch: int) -> Task:
-    key = _task_key(config, steps_per_epoch)
-    if key not in _TASKS:
-        _TASKS[key] = Task(config, steps_per_epoch)
-    return _TASKS[key]
+    """The :class:`Task` of ``config``, built once per (relevant config, steps per epoch, devices)."""
+    return _cached_task(_task_key(config), int(steps_per_epoch), tuple(d.id for d in jax.devices()))
 
 
 # ========================================================================== logging
 class JsonlWriter:
     """Appends one JSON object per line (process 0 only); ``truncate_after(step)`` on resume."""
 
-    def __init__(self, path: pathlib.Path, enabled: bool):
-        self.path = path
+    def __init__(self, path, enabled: bool):
+        self.path = absolute(path)
         self.enabled = enabled
 
     def truncate_after(self, step: int) -> None:
@@ -506,17 +418,23 @@ class JsonlWriter:
                 continue  # a line cut by a kill
             if rec.get("step", 0) <= step:
                 keep.append(line)
-        self.path.write_text("".join(l + "\n" for l in keep))
+        self._write("".join(l + "\n" for l in keep), "w")
 
     def write(self, record: dict) -> None:
-        if not self.enabled:
-            return
-        with open(self.path, "a") as f:
-            f.write(json.dumps(record, default=float) + "\n")
+        if self.enabled:
+            self._write(json.dumps(record, default=float) + "\n", "a")
+
+    def _write(self, text: str, mode: str) -> None:
+        try:
+            with open(self.path, mode) as f:
+                f.write(text)
+        except OSError as e:
+            raise OutputError(f"cannot write the training log {self.path}: {e}") from e
 
 
 def read_jsonl(path) -> list[dict]:
-    p = pathlib.Path(path)
+    """The records of a JSONL log (missing file: none; lines cut by a kill are skipped)."""
+    p = absolute(path)
     if not p.is_file():
         return []
     out = []
@@ -528,22 +446,14 @@ def read_jsonl(path) -> list[dict]:
     return out
 
 
-def _fmt_time(seconds: float) -> str:
-    seconds = max(0, int(seconds))
+def fmt_time(seconds: float | None) -> str:
+    """``1h02m03s`` / ``2m03s`` / ``3s`` (``n/a`` for None)."""
+    if seconds is None:
+        return "n/a"
+    seconds = max(0, int(round(seconds)))
     h, rem = divmod(seconds, 3600)
     m, s = divmod(rem, 60)
     return f"{h}h{m:02d}m{s:02d}s" if h else (f"{m}m{s:02d}s" if m else f"{s}s")
-
-
-def _progress_bar(total: int, initial: int, enabled: bool):
-    if not enabled:
-        return None
-    try:
-        from tqdm import tqdm  # noqa: PLC0415
-    except ImportError:
-        return None
-    return tqdm(total=total, initial=initial, unit="step", dynamic_ncols=True, file=sys.stderr,
-                smoothing=0.1)
 
 
 # ========================================================================== plots
@@ -552,11 +462,9 @@ VAL_PLOT_KEYS = ("rmse", "mae", "rel", "delta1", "plane_expectation/rmse", "argm
                  "mean_sparse/rmse")
 
 
-def make_plots(workdir) -> list[pathlib.Path]:
+def make_plots(workdir) -> list:
     """PNG plots of ``train.jsonl`` (loss terms, lr) and ``val.jsonl`` (metrics) in ``workdir/plots``."""
-    from prjax import viz  # noqa: PLC0415
-
-    workdir = pathlib.Path(workdir)
+    workdir = absolute(workdir)
     out = []
     train = read_jsonl(workdir / "train.jsonl")
     if train:
@@ -569,10 +477,8 @@ def make_plots(workdir) -> list[pathlib.Path]:
     return out
 
 
-def save_val_pictures(path, pictures: dict, num_planes: int | None) -> pathlib.Path | None:
+def save_val_pictures(path, pictures: dict, num_planes: int | None):
     """A column of prediction panels (RGB, sparse, prediction, planes, confidence, GT, error)."""
-    from prjax import viz  # noqa: PLC0415
-
     n = len(pictures.get("rgb", []))
     if n == 0:
         return None
@@ -589,30 +495,15 @@ def save_val_pictures(path, pictures: dict, num_planes: int | None) -> pathlib.P
 
 
 # ======================================================================= validation
-def _pad_batch(batch: dict | None, rows: int, image_shape) -> tuple[dict, int]:
-    """A host batch padded to ``rows`` with empty frames (gt = 0 -> num_valid = 0 -> ignored)."""
-    h, w = image_shape
-    n = 0 if batch is None else len(batch["rgb"])
-    out = {}
-    for k, c in (("rgb", 3), ("sparse", 1), ("gt", 1)):
-        v = np.zeros((0, h, w, c), np.float32) if n == 0 else np.asarray(batch[k], np.float32)
-        if n < rows:
-            v = np.concatenate([v, np.zeros((rows - n, h, w, c), np.float32)])
-        out[k] = v
-    return out, n
-
-
 def evaluate(task: Task, placed_state, val_iter, num_batches: int, local_batch: int,
              image_shape: tuple[int, int], num_pictures: int):
     """Stream the validation split -> (metrics per variant dict, pictures dict)."""
-    from prjax import metrics as metrics_lib  # noqa: PLC0415
-
     accs: dict[str, Any] = {}
     pictures: dict[str, list] = collections.defaultdict(list)
     it = iter(val_iter)
     for _ in range(num_batches):
         host = next(it, None)
-        padded, n_real = _pad_batch(host, local_batch, image_shape)
+        padded, n_real = pipeline.pad_batch(host, local_batch, image_shape)
         per_image, extra = task.p_eval_step(placed_state, task.place_batch(padded))
         mask = np.zeros((local_batch,), bool)
         mask[:n_real] = True
@@ -636,9 +527,6 @@ def evaluate(task: Task, placed_state, val_iter, num_batches: int, local_batch: 
 
 def _merge_across_processes(accs: dict) -> dict:
     """Sum the host accumulators of all processes (each evaluates its own shard)."""
-    from jax.experimental import multihost_utils  # noqa: PLC0415
-    from prjax import metrics as metrics_lib  # noqa: PLC0415
-
     out = {}
     for variant in sorted(accs):
         a = accs[variant]
@@ -650,25 +538,6 @@ def _merge_across_processes(accs: dict) -> dict:
         m.count = int(allv[-1])
         out[variant] = m
     return out
-
-
-# ================================================================ train_and_evaluate
-def _make_data(config, shard_index: int, shard_count: int):
-    """Datasets, the (infinite, resumable) training iterator and a factory of one-pass val iterators."""
-    from prjax.data import pipeline  # noqa: PLC0415
-
-    local_batch = config.batch_size // shard_count
-    train_ds = pipeline.make_dataset(config.data, "train", config.seed)
-    val_ds = pipeline.make_dataset(config.data, "val", config.seed)
-    common = dict(prefetch=config.data.prefetch, num_workers=config.data.num_workers,
-                  shard_index=shard_index, shard_count=shard_count)
-    train_iter = pipeline.BatchIterator(train_ds, local_batch, seed=config.seed, shuffle=True,
-                                        drop_last=True, **common)
-
-    def val_iter():
-        return pipeline.BatchIterator(val_ds, local_batch, seed=config.seed, shuffle=False,
-                                      drop_last=False, num_epochs=1, **common)
-    return train_ds, val_ds, train_iter, val_iter, local_batch
 
 
 def _flat_val_record(step: int, epoch: int, results: dict, main_variant: str) -> dict:
@@ -683,207 +552,302 @@ def _flat_val_record(step: int, epoch: int, results: dict, main_variant: str) ->
     return rec
 
 
-def train_and_evaluate(config: ml_collections.ConfigDict, workdir: str) -> dict:
+# ================================================================ train_and_evaluate
+def _make_data(config, shard_index: int, shard_count: int):
+    """Datasets, the (infinite, resumable) training iterator and a factory of one-pass val iterators."""
+    local_batch = config.batch_size // shard_count
+    train_ds = pipeline.make_dataset(config.data, "train", config.seed)
+    val_ds = pipeline.make_dataset(config.data, "val", config.seed)
+    common = dict(prefetch=config.data.prefetch, num_workers=config.data.num_workers,
+                  shard_index=shard_index, shard_count=shard_count)
+    train_iter = pipeline.BatchIterator(train_ds, local_batch, seed=config.seed, shuffle=True,
+                                        drop_last=True, **common)
+
+    def val_iter():
+        return pipeline.BatchIterator(val_ds, local_batch, seed=config.seed, shuffle=False,
+                                      drop_last=False, num_epochs=1, **common)
+    return train_ds, val_ds, train_iter, val_iter, local_batch
+
+
+def train_and_evaluate(config: ml_collections.ConfigDict, workdir) -> dict:
     """Train on ``config.data`` with validation every ``eval_every_epochs``; resumes from ``workdir``.
+
+    The loop is :class:`Run`: restore or initialise, then per step the compiled train step,
+    the periodic log (metrics fetched from the device every ``log_every_steps``, checked for
+    NaN/inf there and before every save), the periodic validation and the checkpoints.
 
     Returns a summary dict: ``step``, ``epoch``, last ``train`` metrics, last
     ``val`` metrics (main variant) and ``val_variants``, ``best_rmse``,
     ``resumed_from`` (step or None), ``compile_seconds`` and ``seconds``.
-    Raises ``ValueError`` for config errors (before any compilation),
-    :class:`checkpoint.IncompatibleCheckpointError` when ``workdir`` holds a
-    run of a different model, :class:`NonFiniteLossError` on a NaN/inf loss.
+    Raises :class:`~prjax.errors.ConfigError` for config errors (before any compilation),
+    :class:`~prjax.errors.IncompatibleCheckpointError` when ``workdir`` holds a run of a
+    different model, :class:`~prjax.errors.NonFiniteLossError` on a NaN/inf loss and
+    :class:`~prjax.errors.CheckpointSaveError` when a checkpoint cannot be written.
     """
     t_start = time.time()
     maybe_initialize_distributed(config)
     validate_config(config)
-    workdir = pathlib.Path(workdir).expanduser()
-    proc, nproc = jax.process_index(), jax.process_count()
-    primary = proc == 0
-    workdir.mkdir(parents=True, exist_ok=True)
-
-    say = (lambda *a: print(*a, flush=True)) if primary else (lambda *a: None)
-    ckpts = ckpt_lib.Checkpoints(workdir, keep=config.keep_checkpoints, primary=primary)
+    run = Run(config, absolute(workdir), t_start)
     try:
-        return _run(config, workdir, ckpts, primary=primary, proc=proc, nproc=nproc, say=say,
-                    t_start=t_start)
-    finally:
-        ckpts.close()        # waits for the asynchronous saves
+        run.restore_or_init()
+        run.loop()
+    except BaseException:
+        run.close(quiet=True)
+        raise
+    run.close()
+    return run.summary()
 
 
-def _run(config, workdir: pathlib.Path, ckpts, *, primary: bool, proc: int, nproc: int, say,
-         t_start: float) -> dict:
-    resuming = ckpts.latest_step() is not None
-    if resuming:
-        diffs = ckpt_lib.check_resume_compatible(workdir, config)
-        other = {k: v for k, v in diffs.items() if not k.startswith(("model.", "distributed."))}
-        if other:
-            say("resuming with config changes: " + ", ".join(f"{k}: {a!r} -> {b!r}" for k, (a, b) in other.items()))
-    if primary:
-        ckpt_lib.save_config(workdir, config)
+@dataclasses.dataclass
+class _Window:
+    """Metrics of the steps since the last log: device arrays not yet fetched, host values fetched."""
+    device: list = dataclasses.field(default_factory=list)     # (step, metrics on the device)
+    host: list = dataclasses.field(default_factory=list)       # (step, metrics dict of floats)
+    t0: float = dataclasses.field(default_factory=time.time)
 
-    train_ds, val_ds, train_iter, make_val_iter, local_batch = _make_data(config, proc, nproc)
-    val_shape = tuple(np.shape(val_ds.get(0)["rgb"])[:2])   # KITTI validates on taller crops
-    steps_per_epoch = int(train_iter.steps_per_epoch)
-    if steps_per_epoch < 1:
-        raise ValueError(f"the training split ({len(train_ds)} samples) is smaller than one batch "
-                         f"({config.batch_size}); lower batch_size or raise data.train_size")
-    total_steps = steps_per_epoch * config.num_epochs
-    if config.max_steps:
-        total_steps = min(total_steps, config.max_steps)
-    # every process runs the same number of eval steps (padding its own shard)
-    num_val_batches = max(1, math.ceil(math.ceil(len(val_ds) / nproc) / local_batch))
 
-    task = build_task(config, steps_per_epoch)
-    traces_before = TRACE_COUNTS["train_step"]
-    host_state = task.init_state(jax.random.PRNGKey(config.seed))
-    template = jax.device_get(serialization.to_state_dict(host_state))
+class Run:
+    """One training run: data, compiled task, checkpoints and logs, and the loop over steps."""
 
-    start_step, best_rmse, resumed_from = 0, math.inf, None
-    if resuming:
-        restored = ckpts.restore(template)
-        if restored is not None:
-            start_step, sd, data = restored
-            host_state = serialization.from_state_dict(host_state, sd)
-            train_iter.restore(data["train_iterator"])
-            best_rmse = math.inf if data.get("best_rmse") is None else float(data["best_rmse"])
-            resumed_from = start_step
-            say(f"resumed from {workdir}/checkpoints/{start_step} (epoch {start_step // steps_per_epoch})")
-        else:
-            say(f"no readable checkpoint in {workdir}/checkpoints; starting from scratch")
-    best_rmse = min(best_rmse, ckpts.best_rmse())
-    train_log = JsonlWriter(workdir / "train.jsonl", primary)
-    val_log = JsonlWriter(workdir / "val.jsonl", primary)
-    train_log.truncate_after(start_step)
-    val_log.truncate_after(start_step)
+    def __init__(self, config, workdir, t_start: float):
+        self.config, self.workdir, self.t_start = config, workdir, t_start
+        self.proc, self.nproc = jax.process_index(), jax.process_count()
+        self.primary = self.proc == 0
+        try:
+            workdir.mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            raise OutputError(f"cannot create the work directory {workdir}: {e}") from e
+        self.ckpts = ckpt_lib.Checkpoints(workdir, keep=config.keep_checkpoints, primary=self.primary)
+        self.train_iter = None
+        self.pbar = None
 
-    state = task.place_state(host_state)
-    n_params = sum(int(np.size(x)) for x in jax.tree.leaves(host_state.params))
-    main_variant = "pr" if config.model.name == "prnet" else "regression"
-    say(f"prjax train: {config.model.name} D={config.model.num_planes} {config.model.plane_setup} "
-        f"gf={config.model.guided_filter} | {config.data.dataset} {config.data.height}x{config.data.width} "
-        f"train={len(train_ds)} val={len(val_ds)} | batch {config.batch_size} on {jax.device_count()} "
-        f"{jax.default_backend()} device(s) ({config.parallel}), {nproc} process(es) | "
-        f"{n_params / 1e6:.2f}M params | {steps_per_epoch} steps/epoch, {total_steps} steps | workdir {workdir}")
+    def say(self, *a) -> None:
+        if self.primary:
+            (self.pbar.write if self.pbar else print)(" ".join(map(str, a)))
+            sys.stdout.flush()
 
-    pbar = _progress_bar(total_steps, start_step,
-                         enabled=primary and bool(config.progress_bar) and sys.stderr.isatty())
-    step = start_step
-    last_train: dict = {}
-    last_val: dict = {}
-    val_variants: dict = {}
-    compile_seconds = None
-    window: dict[str, list] = collections.defaultdict(list)
-    t_window = time.time()
-    t_loop, loop_start = time.time(), start_step
-    it = iter(train_iter)
+    # ------------------------------------------------------------------ set-up
+    def restore_or_init(self) -> None:
+        config, workdir = self.config, self.workdir
+        resuming = self.ckpts.latest_step() is not None
+        if resuming:
+            diffs = ckpt_lib.check_resume_compatible(workdir, config)
+            other = {k: v for k, v in diffs.items() if not k.startswith(("model.", "distributed."))}
+            if other:
+                self.say("resuming with config changes: "
+                         + ", ".join(f"{k}: {a!r} -> {b!r}" for k, (a, b) in other.items()))
+        if self.primary:
+            ckpt_lib.save_config(workdir, config)
 
-    def data_item(at_step: int) -> dict:
-        return {"train_iterator": train_iter.state(), "step": at_step,
-                "epoch": at_step // steps_per_epoch, "best_rmse": best_rmse if math.isfinite(best_rmse) else None}
+        train_ds, val_ds, self.train_iter, self.make_val_iter, self.local_batch = _make_data(
+            config, self.proc, self.nproc)
+        self.val_shape = tuple(np.shape(val_ds.get(0)["rgb"])[:2])   # KITTI validates on taller crops
+        self.steps_per_epoch = int(self.train_iter.steps_per_epoch)
+        if self.steps_per_epoch < 1:
+            raise DataError(f"the training split ({len(train_ds)} samples) is smaller than one batch "
+                            f"({config.batch_size}); lower batch_size or raise data.train_size")
+        self.total_steps = self.steps_per_epoch * config.num_epochs
+        if config.max_steps:
+            self.total_steps = min(self.total_steps, config.max_steps)
+        # every process runs the same number of eval steps (padding its own shard)
+        self.num_val_batches = max(1, math.ceil(math.ceil(len(val_ds) / self.nproc) / self.local_batch))
 
-    def run_eval(at_step: int) -> None:
-        nonlocal best_rmse, last_val, val_variants
+        self.task = build_task(config, self.steps_per_epoch)
+        self.traces_before = TRACE_COUNTS["train_step"]
+        host_state = self.task.init_state(jax.random.PRNGKey(config.seed))
+        template = jax.device_get(serialization.to_state_dict(host_state))
+        self.start_step, self.best_rmse, self.resumed_from = 0, math.inf, None
+        if resuming:
+            restored = self.ckpts.restore(template)
+            if restored is not None:
+                self.start_step, sd, data = restored
+                host_state = serialization.from_state_dict(host_state, sd)
+                self.train_iter.restore(data["train_iterator"])
+                self.best_rmse = math.inf if data.get("best_rmse") is None else float(data["best_rmse"])
+                self.resumed_from = self.start_step
+                self.say(f"resumed from {workdir}/checkpoints/{self.start_step} "
+                         f"(epoch {self.start_step // self.steps_per_epoch})")
+            else:
+                self.say(f"no readable checkpoint in {workdir}/checkpoints; starting from scratch")
+        self.best_rmse = min(self.best_rmse, self.ckpts.best_rmse())
+        self.train_log = JsonlWriter(workdir / "train.jsonl", self.primary)
+        self.val_log = JsonlWriter(workdir / "val.jsonl", self.primary)
+        self.train_log.truncate_after(self.start_step)
+        self.val_log.truncate_after(self.start_step)
+        self.state = self.task.place_state(host_state)
+        self.step = self.start_step
+        self.main_variant = "pr" if config.model.name == "prnet" else "regression"
+        self.last_train, self.last_val, self.val_variants = {}, {}, {}
+        self.compile_seconds = None
+        n_params = sum(int(np.size(x)) for x in jax.tree.leaves(host_state.params))
+        m, d = config.model, config.data
+        self.say(f"prjax train: {m.name} D={m.num_planes} {m.plane_setup} gf={m.guided_filter} | {d.dataset} "
+                 f"{d.height}x{d.width} train={len(train_ds)} val={len(val_ds)} | batch {config.batch_size} on "
+                 f"{jax.device_count()} {jax.default_backend()} device(s) ({config.parallel}), {self.nproc} "
+                 f"process(es) | {n_params / 1e6:.2f}M params | {self.steps_per_epoch} steps/epoch, "
+                 f"{self.total_steps} steps | workdir {workdir}")
+
+    # ------------------------------------------------------------------ the loop
+    def loop(self) -> None:
+        config = self.config
+        if self.primary and config.progress_bar and sys.stderr.isatty():
+            self.pbar = tqdm(total=self.total_steps, initial=self.start_step, unit="step", dynamic_ncols=True,
+                             file=sys.stderr, smoothing=0.1)
+        self.window = _Window()
+        self.t_loop, self.loop_start = time.time(), self.start_step
+        it = iter(self.train_iter)
+        try:
+            while self.step < self.total_steps:
+                self.train_one_step(next(it))
+                epoch_end = self.step % self.steps_per_epoch == 0
+                final = self.step == self.total_steps
+                if self.step % config.log_every_steps == 0 or final:
+                    self.log_train()
+                if (epoch_end and (self.step // self.steps_per_epoch) % config.eval_every_epochs == 0) or final:
+                    self.validate()
+                if epoch_end or final or (config.checkpoint_every_steps
+                                          and self.step % config.checkpoint_every_steps == 0):
+                    self.save_checkpoint()
+        except KeyboardInterrupt:
+            self.say(f"interrupted at step {self.step}; saving a checkpoint")
+            if self.step > self.start_step and self.step not in self.ckpts.latest.all_steps():
+                self.save_checkpoint()
+            raise
+        finally:
+            if self.pbar:
+                self.pbar.close()
+                self.pbar = None
+
+    def train_one_step(self, batch) -> None:
         t0 = time.time()
-        with make_val_iter() as val_iter:
-            results, pictures = evaluate(task, state, val_iter, num_val_batches, local_batch,
-                                         val_shape, config.num_val_pictures)
-        epoch = math.ceil(at_step / steps_per_epoch)
-        rec = _flat_val_record(at_step, epoch, results, main_variant)
+        self.state, metrics = self.task.p_train_step(self.state, self.task.place_batch(batch))
+        self.step += 1
+        self.window.device.append((self.step, metrics))
+        if self.compile_seconds is None:   # first step: tracing + compilation (or a cache load)
+            jax.block_until_ready(metrics)
+            self.compile_seconds = time.time() - t0
+            self.t_loop, self.loop_start = time.time(), self.step
+            self.window.t0 = self.t_loop
+            if not self.pbar:
+                self.say(f"first step (compile) took {self.compile_seconds:.1f}s")
+        elif len(self.window.device) > MAX_STEPS_AHEAD:   # bound the host's lead (no transfer)
+            jax.block_until_ready(self.window.device[-1 - MAX_STEPS_AHEAD][1])
+        if self.pbar:
+            self.pbar.update(1)
+
+    def fetch_metrics(self) -> None:
+        """Move the window's device metrics to the host (one transfer); stop on a non-finite value."""
+        if not self.window.device:
+            return
+        steps = [s for s, _ in self.window.device]
+        values = self.task.fetch_many([m for _, m in self.window.device])
+        self.window.device.clear()
+        for step, m in zip(steps, values):
+            bad = {k: v for k, v in m.items() if not math.isfinite(v)}
+            if bad:
+                self.ckpts.wait()
+                good = self.ckpts.latest_step()
+                raise NonFiniteLossError(
+                    f"non-finite training {', '.join(sorted(bad))} at step {step} (epoch "
+                    f"{(step - 1) // self.steps_per_epoch}, lr {m.get('lr', float('nan')):.2e}): {bad}. "
+                    f"This state was not saved; the last good checkpoint is "
+                    f"{'step ' + str(good) if good is not None else 'none'} in {self.workdir}/checkpoints.")
+            self.window.host.append((step, m))
+
+    def log_train(self) -> None:
+        self.fetch_metrics()
+        self.ckpts.check()               # a failed asynchronous save stops the run here
+        w = self.window
+        if not w.host:
+            return
+        now = time.time()
+        n = len(w.host)
+        last = w.host[-1][1]
+        rec = {"step": self.step, "epoch": self.step / self.steps_per_epoch}
+        rec.update({k: float(np.mean([m[k] for _, m in w.host])) for k in last})
+        rec["lr"] = last["lr"]                     # lr of this step, not the mean
+        rec["step_time"] = (now - w.t0) / max(1, n)
+        rec["num_steps"] = n
+        self.train_log.write(rec)
+        self.last_train = last
+        if self.pbar:
+            self.pbar.set_postfix(loss=f"{rec['loss']:.4f}", lr=f"{last['lr']:.1e}",
+                                  epoch=f"{self.step / self.steps_per_epoch:.1f}", refresh=False)
+        else:
+            done = self.step - self.loop_start
+            rate = (now - self.t_loop) / done if done > 0 else rec["step_time"]
+            terms = " ".join(f"{k} {rec[k]:.4f}" for k in ("depth_l1", "ce", "ce_refined", "residual") if k in rec)
+            self.say(f"train step {self.step}/{self.total_steps} epoch {self.step / self.steps_per_epoch:.2f}: "
+                     f"loss {rec['loss']:.4f} {terms} lr {last['lr']:.1e} | {rec['step_time']:.2f} s/step, "
+                     f"ETA {fmt_time(rate * (self.total_steps - self.step))}")
+        self.window = _Window(t0=now)
+
+    def _data_item(self) -> dict:
+        return {"train_iterator": self.train_iter.state(), "step": self.step,
+                "epoch": self.step // self.steps_per_epoch,
+                "best_rmse": self.best_rmse if math.isfinite(self.best_rmse) else None}
+
+    def _host_state_dict(self):
+        return serialization.to_state_dict(self.task.host_state(self.state))
+
+    def save_checkpoint(self) -> None:
+        self.fetch_metrics()             # never save a state whose loss went non-finite
+        self.ckpts.save(self.step, self._host_state_dict(), self._data_item())
+
+    def validate(self) -> None:
+        self.fetch_metrics()
+        t0 = time.time()
+        with self.make_val_iter() as val_iter:
+            results, pictures = evaluate(self.task, self.state, val_iter, self.num_val_batches, self.local_batch,
+                                         self.val_shape, self.config.num_val_pictures)
+        epoch = math.ceil(self.step / self.steps_per_epoch)
+        rec = _flat_val_record(self.step, epoch, results, self.main_variant)
         rec["seconds"] = time.time() - t0
-        val_log.write(rec)
-        last_val, val_variants = results[main_variant], results
-        msg = (f"val   step {at_step} epoch {epoch}: rmse {last_val['rmse']:.4f} mae {last_val['mae']:.4f} "
-               f"rel {last_val['rel']:.4f} d1 {last_val['delta1']:.3f} | mean-sparse rmse "
-               f"{results['mean_sparse']['rmse']:.4f}")
+        self.val_log.write(rec)
+        v = self.last_val = results[self.main_variant]
+        self.val_variants = results
+        msg = (f"val   step {self.step} epoch {epoch}: rmse {v['rmse']:.4f} mae {v['mae']:.4f} "
+               f"rel {v['rel']:.4f} d1 {v['delta1']:.3f} | mean-sparse rmse {results['mean_sparse']['rmse']:.4f}")
         if "plane_expectation" in results:
             msg += (f" | planes-only rmse {results['plane_expectation']['rmse']:.4f}"
                     f", argmax-decode rmse {results['argmax_decode']['rmse']:.4f}")
-        (pbar.write if pbar else say)(msg) if primary else None
-        if math.isfinite(last_val["rmse"]) and last_val["rmse"] < best_rmse:
-            best_rmse = last_val["rmse"]
-            ckpts.save_best(at_step, serialization.to_state_dict(task.host_state(state)),
-                            data_item(at_step), best_rmse)
-        if primary and pictures:
-            save_val_pictures(workdir / "samples" / f"val_step{at_step:07d}.png", pictures,
-                              config.model.num_planes if config.model.name == "prnet" else None)
+        self.say(msg)
+        if math.isfinite(v["rmse"]) and v["rmse"] < self.best_rmse:
+            self.best_rmse = v["rmse"]
+            self.ckpts.save_best(self.step, self._host_state_dict(), self._data_item(), self.best_rmse)
+        if self.primary and pictures:
+            num_planes = self.config.model.num_planes if self.config.model.name == "prnet" else None
             try:
-                make_plots(workdir)
-            except Exception as e:  # plots never stop a run
-                log.warning("plotting failed: %s", e)
+                save_val_pictures(self.workdir / "samples" / f"val_step{self.step:07d}.png", pictures, num_planes)
+            except OSError as e:
+                raise OutputError(f"cannot write the validation pictures in {self.workdir}/samples: {e}") from e
+            self._plots()
 
-    try:
-        while step < total_steps:
-            batch = next(it)                       # infinite, epoch after epoch
-            t0 = time.time()
-            state, metrics = task.p_train_step(state, task.place_batch(batch))
-            m = task.fetch_metrics(metrics)        # blocks: one scalar fetch per step
-            if compile_seconds is None:      # first step: tracing + compilation (or cache load)
-                compile_seconds = time.time() - t0
-                t_loop, loop_start = time.time(), step + 1
-                if not pbar:
-                    say(f"first step (compile) took {compile_seconds:.1f}s")
-            if not all(math.isfinite(v) for v in m.values()):
-                bad = {k: v for k, v in m.items() if not math.isfinite(v)}
-                ckpts.wait()
-                last_good = ckpts.latest_step()
-                raise NonFiniteLossError(
-                    f"non-finite training {', '.join(sorted(bad))} at step {step + 1} (epoch "
-                    f"{step // steps_per_epoch}, lr {m.get('lr', float('nan')):.2e}): {bad}. "
-                    f"This state was not saved; the last good checkpoint is "
-                    f"{'step ' + str(last_good) if last_good is not None else 'none'} in {workdir}/checkpoints.")
-            step += 1
-            last_train = m
-            for k, v in m.items():
-                window[k].append(v)
-            if pbar:
-                pbar.set_postfix(loss=f"{m['loss']:.4f}", lr=f"{m['lr']:.1e}",
-                                 epoch=f"{step / steps_per_epoch:.1f}", refresh=False)
-                pbar.update(1)
-            if step % config.log_every_steps == 0 or step == total_steps:
-                now = time.time()
-                n = len(window["loss"])
-                rec = {"step": step, "epoch": step / steps_per_epoch}
-                rec.update({k: float(np.mean(v)) for k, v in window.items()})
-                rec["lr"] = m["lr"]                     # lr of this step, not the mean
-                rec["step_time"] = (now - t_window) / max(1, n)
-                rec["num_steps"] = n
-                train_log.write(rec)
-                if not pbar and primary:
-                    rate = (now - t_loop) / max(1, step - loop_start) if step > loop_start else rec["step_time"]
-                    say(f"train step {step}/{total_steps} epoch {step / steps_per_epoch:.2f}: loss "
-                        f"{rec['loss']:.4f} " + " ".join(f"{k} {rec[k]:.4f}" for k in ("depth_l1", "ce", "ce_refined", "residual") if k in rec)
-                        + f" lr {m['lr']:.1e} | {rec['step_time']:.2f} s/step, ETA {_fmt_time(rate * (total_steps - step))}")
-                window.clear()
-                t_window = now
-            epoch_end = step % steps_per_epoch == 0
-            final = step == total_steps
-            epoch_idx = step // steps_per_epoch
-            if (epoch_end and epoch_idx % config.eval_every_epochs == 0) or final:
-                run_eval(step)
-            if epoch_end or final or (config.checkpoint_every_steps and step % config.checkpoint_every_steps == 0):
-                ckpts.save(step, serialization.to_state_dict(task.host_state(state)), data_item(step))
-    except KeyboardInterrupt:
-        say(f"interrupted at step {step}; saving a checkpoint")
-        if step > start_step and step not in ckpts.latest.all_steps():
-            ckpts.save(step, serialization.to_state_dict(task.host_state(state)), data_item(step))
-        raise
-    finally:
-        if pbar:
-            pbar.close()
-        ckpts.wait()
-        train_iter.close()
-
-    if primary:
+    def _plots(self) -> list:
         try:
-            for p in make_plots(workdir):
-                say(f"wrote {p}")
-        except Exception as e:  # noqa: BLE001
+            return make_plots(self.workdir)
+        except Exception as e:  # noqa: BLE001 -- plots never stop a run
             log.warning("plotting failed: %s", e)
-    seconds = time.time() - t_start
-    say(f"done: {step} steps in {_fmt_time(seconds)}; best val rmse {best_rmse:.4f}; "
-        f"checkpoints in {workdir}/checkpoints, best in {workdir}/best")
-    return {"step": step, "epoch": step / steps_per_epoch, "train": last_train, "val": last_val,
-            "val_variants": val_variants, "best_rmse": best_rmse, "resumed_from": resumed_from,
-            "compile_seconds": compile_seconds, "seconds": seconds,
-            "train_traces": TRACE_COUNTS["train_step"] - traces_before,
-            "steps_per_epoch": steps_per_epoch, "total_steps": total_steps}
+            return []
+
+    # ------------------------------------------------------------------ the end
+    def close(self, quiet: bool = False) -> None:
+        """Wait for the checkpoint saves, stop the data threads (``quiet``: while another error propagates)."""
+        try:
+            self.ckpts.close(quiet=quiet)
+        finally:
+            if self.train_iter is not None:
+                self.train_iter.close()
+
+    def summary(self) -> dict:
+        if self.primary:
+            for p in self._plots():
+                self.say(f"wrote {p}")
+        seconds = time.time() - self.t_start
+        self.say(f"done: {self.step} steps in {fmt_time(seconds)}; best val rmse {self.best_rmse:.4f}; "
+                 f"checkpoints in {self.workdir}/checkpoints, best in {self.workdir}/best")
+        return {"step": self.step, "epoch": self.step / self.steps_per_epoch, "train": self.last_train,
+                "val": self.last_val, "val_variants": self.val_variants, "best_rmse": self.best_rmse,
+                "resumed_from": self.resumed_from, "compile_seconds": self.compile_seconds, "seconds": seconds,
+                "train_traces": TRACE_COUNTS["train_step"] - self.traces_before,
+                "steps_per_epoch": self.steps_per_epoch, "total_steps": self.total_steps}

@@ -8,7 +8,7 @@ import ml_collections
 import pytest
 
 from prjax import train as train_lib
-from prjax.config import base_config, load_config_file
+from prjax.config import base_config, load_config_file, validate_config
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 CONFIGS = ("synthetic_tiny", "synthetic", "synthetic_outdoor", "nyu", "kitti")
@@ -31,7 +31,7 @@ def test_config_loads_locked_with_the_full_schema(name, tmp_path):
         c.optim.learnin_rate = 1e-3
     if c.data.dataset in ("nyu", "kitti"):
         c.data.path = str(tmp_path)
-    train_lib.validate_config(c)
+    validate_config(c)
 
 
 @pytest.mark.parametrize("name", CONFIGS)
@@ -77,7 +77,7 @@ def test_synthetic_is_nyu_sized():
 
 def test_nyu_without_path_fails_validation():
     with pytest.raises(ValueError, match="data.path"):
-        train_lib.validate_config(load_config_file("nyu"))
+        validate_config(load_config_file("nyu"))
 
 
 def test_command_line_overrides_and_errors(tmp_path):

@@ -19,11 +19,15 @@ import pytest
 
 from conftest import tiny_config, call_main
 
+from prjax import checkpoint as ckpt_lib
 from prjax import evaluate as ev
+from prjax.tools import evaluate as evaluate_cli
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
+
+
 def run_main(argv, capsys):
-    return call_main(ev.main, argv, capsys)
+    return call_main(evaluate_cli.main, argv, capsys)
 
 
 def metric_rows(result):
@@ -36,13 +40,13 @@ def test_metrics_table_and_json(tiny_workdir, tmp_path, capsys):
     out = tmp_path / "eval"
     code, stdout, err = run_main(["--checkpoint", str(tiny_workdir), "--out", str(out)], capsys)
     assert code == 0, err
-    for text in ("PR-Net (step 2)", "classical fill", "nearest neighbour", "mean sparse",
+    for text in ("PR-Net (step 2)", "linear interpolation", "classical fill", "nearest neighbour", "mean sparse",
                  "RMSE [m]", "MAE [m]", "REL", "d1 [%]", "ms/image"):
         assert text in stdout, text
     res = json.loads((out / "metrics.json").read_text())
     assert (out / "metrics.txt").read_text().strip() == res["table"].strip()
     assert res["units"] == "nyu" and res["num_images"] == 4 and res["step"] == 2
-    assert list(res["methods"]) == ["prnet", "classical", "nearest", "mean_sparse"]
+    assert list(res["methods"]) == ["prnet", "linear", "classical", "nearest", "mean_sparse"]
     for name, m in res["methods"].items():
         assert len(m["per_image"]) == 4
         agg = m["aggregate"]
@@ -64,9 +68,9 @@ def test_metrics_table_and_json(tiny_workdir, tmp_path, capsys):
 
 @pytest.mark.slow
 def test_two_runs_give_identical_numbers(tiny_workdir, tmp_path):
-    ck = ev.load_checkpoint(tiny_workdir)
+    ck = ckpt_lib.load_checkpoint(tiny_workdir)
     a = ev.evaluate(ck.config, ck, out_dir=tmp_path / "a", verbose=False)
-    ck2 = ev.load_checkpoint(tiny_workdir / "checkpoints" / "2")      # a step dir, same weights
+    ck2 = ckpt_lib.load_checkpoint(tiny_workdir / "checkpoints" / "2")      # a step dir, same weights
     b = ev.evaluate(ck2.config, ck2, out_dir=tmp_path / "b", verbose=False)
     assert metric_rows(a) == metric_rows(b)
 
@@ -100,7 +104,6 @@ def test_regression_checkpoint_row(tiny_workdir, tmp_path, capsys):
     """A direct-regression run (written with prjax.checkpoint, untrained weights) adds its row."""
     import jax
     import jax.numpy as jnp
-    from prjax import checkpoint as ckpt_lib
     from prjax import model as model_lib
 
     cfg = tiny_config()
@@ -124,7 +127,7 @@ def test_regression_checkpoint_row(tiny_workdir, tmp_path, capsys):
     assert code == 0, err
     assert "direct regression (step 1)" in stdout
     res = json.loads((out / "metrics.json").read_text())
-    assert list(res["methods"]) == ["prnet", "regression", "classical", "nearest", "mean_sparse"]
+    assert list(res["methods"]) == ["prnet", "regression", "linear", "classical", "nearest", "mean_sparse"]
     assert math.isfinite(res["methods"]["regression"]["aggregate"]["rmse"])
 
     # a PR-Net run given as --regression_checkpoint is refused
@@ -157,7 +160,7 @@ def test_baselines_on_real_frames(realdata, tmp_path, capsys, dataset, sub, n, u
     from prjax.config import base_config, load_config_file
     cfg = ev.prepare_data_config(base_config(), dataset, str(realdata / sub))
     const = _gt_mean_rmse(cfg, n)                                # metres
-    for m in ("classical", "nearest"):
+    for m in ("linear", "classical", "nearest"):
         rmse = res["methods"][m]["aggregate_si"]["rmse"]
         assert math.isfinite(rmse)
         assert rmse < 0.6 * const, (m, rmse, const)      # NYU classical: 0.66 m vs 1.27 m

@@ -2,7 +2,7 @@
 fresh process without the model code, equal to model.apply; CLI errors.
 
 Compile budget: the reference is the session's cached 64x64 batch-1 forward pass
-(prjax.evaluate.inference_fn, shared with tests/test_evaluate.py); the reloaded function
+(prjax.model.inference_fn, shared with tests/test_evaluate.py); the reloaded function
 compiles once in the subprocess (at batch 3, to exercise the symbolic batch).
 """
 import json
@@ -15,8 +15,10 @@ import zipfile
 import numpy as np
 import pytest
 
-from prjax import evaluate as ev
+from prjax import checkpoint as ckpt_lib
 from prjax import export as export_lib
+from prjax.model import inference_fn
+from prjax.tools import export as export_cli
 from conftest import TINY, call_main
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
@@ -25,7 +27,7 @@ REPO = pathlib.Path(__file__).resolve().parents[1]
 
 
 def run_main(argv, capsys):
-    return call_main(export_lib.main, argv, capsys)
+    return call_main(export_cli.main, argv, capsys)
 
 
 def inputs(b, h, w, seed=0):
@@ -80,8 +82,8 @@ def test_export_round_trip_without_model_code(tiny_workdir, tmp_path, capsys):
     assert "ok ['confidence', 'depth', 'plane_index', 'planes']" in r.stdout
 
     # reference: model.apply through the jit-compiled forward pass, one frame at a time
-    ck = ev.load_checkpoint(tiny_workdir)
-    fn = ev.inference_fn(ck.config.model)
+    ck = ckpt_lib.load_checkpoint(tiny_workdir)
+    fn = inference_fn(ck.config.model)
     ref = [fn(ck.variables, rgb[i:i + 1], sparse[i:i + 1]) for i in range(3)]
     depth = np.load(tmp_path / "depth.npy")
     assert depth.shape == (3, TINY, TINY, 1)

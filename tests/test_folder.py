@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from prjax.data.folder import FolderDataset, default_intrinsics, load_frame
-from prjax.data.io import DataError
+from prjax.errors import DataError
 from prjax.data.synthetic import render_frame
 
 

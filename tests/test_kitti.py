@@ -4,7 +4,7 @@ import cv2
 import numpy as np
 import pytest
 
-from prjax.data.io import DataError
+from prjax.errors import DataError
 from prjax.data.kitti import DEFAULT_K, KITTIDataset
 from prjax.data.synthetic import render_frame
 

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from prjax import losses
+from prjax import model as model_lib
 from prjax.config import base_config
 
 PLANES = np.array([[1.0, 2.0, 3.0]], np.float32)  # uniform, d_step = 1
@@ -102,17 +103,17 @@ def test_compute_loss_dispatch():
     cfg.model.num_planes = 3
     cfg.loss.ce_weight = 0.5
     cfg.loss.use_confidence = False
-    loss, terms = losses.compute_loss(_outputs(), GT, PLANES, cfg.loss, cfg.model)
+    loss, terms = model_lib.compute_loss(_outputs(), GT, PLANES, cfg.loss, cfg.model)
     np.testing.assert_allclose(float(loss), WANT_DEPTH + 0.5 * WANT_CE + WANT_CE_REF + WANT_RES_PLAIN / 3,
                                rtol=1e-5)
-    jitted = jax.jit(lambda o, g, p: losses.compute_loss(o, g, p, cfg.loss, cfg.model))
+    jitted = jax.jit(lambda o, g, p: model_lib.compute_loss(o, g, p, cfg.loss, cfg.model))
     np.testing.assert_allclose(float(jitted(_outputs(), GT, PLANES)[0]), float(loss), rtol=1e-6)
     cfg.model.name = "regression"
-    loss, terms = losses.compute_loss({"depth": _outputs()["depth"]}, GT, PLANES, cfg.loss, cfg.model)
+    loss, terms = model_lib.compute_loss({"depth": _outputs()["depth"]}, GT, PLANES, cfg.loss, cfg.model)
     np.testing.assert_allclose(float(loss), WANT_DEPTH, rtol=1e-5)
     cfg.model.name = "nope"
     with pytest.raises(ValueError, match="nope"):
-        losses.compute_loss(_outputs(), GT, PLANES, cfg.loss, cfg.model)
+        model_lib.compute_loss(_outputs(), GT, PLANES, cfg.loss, cfg.model)
 
 
 def test_bad_arguments_raise():

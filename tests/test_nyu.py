@@ -3,7 +3,7 @@ import h5py
 import numpy as np
 import pytest
 
-from prjax.data.io import DataError
+from prjax.errors import DataError
 from prjax.data.nyu import KINECT_K, NYUDataset, read_nyu_h5
 from prjax.data.synthetic import render_frame
 

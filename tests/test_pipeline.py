@@ -7,7 +7,7 @@ import pytest
 
 from prjax.config import base_config
 from prjax.data import BATCH_KEYS
-from prjax.data.io import DataError
+from prjax.errors import DataError
 from prjax.data.pipeline import BatchIterator, make_dataset, stack_samples
 from prjax.data.synthetic import SyntheticDataset
 

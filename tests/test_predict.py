@@ -19,14 +19,14 @@ from conftest import call_main
 
 from prjax import predict
 from prjax.data.io import read_depth_png
+from prjax.tools import predict as predict_cli
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 H, W = 228, 304
 
 
-
 def run_main(argv, capsys):
-    return call_main(predict.main, argv, capsys)
+    return call_main(predict_cli.main, argv, capsys)
 
 
 def write_png16(path, depth_m, scale=256.0):
@@ -102,6 +102,11 @@ def test_predict_real_nyu_and_kitti_frames(tiny_workdir, nyu_frames, kitti_frame
     assert code == 0, err
     rec = check_outputs(out, ["nyu_00", "nyu_01"], nyu_frames / "sparse")
     assert all(f["sparse_points"] == 500 and np.isfinite(f["rmse"]) for f in rec["frames"])
+    # the learning-free baselines are scored on the same frames (linear interpolation is the bar)
+    for f in rec["frames"]:
+        assert set(f["baselines"]) == {"linear", "classical", "nearest", "mean_sparse"}
+        assert f["baselines"]["linear"]["rmse"] < f["baselines"]["mean_sparse"]["rmse"]
+    assert "linear interpolation: RMSE" in stdout
     with capsys.disabled():
         print("\n" + stdout)
 

@@ -1,6 +1,7 @@
 """prjax.study: aggregation, comparisons and report on fake results (fast); the --quick study end to end (slow)."""
 import json
 import math
+import os
 import pathlib
 import re
 import subprocess
@@ -10,6 +11,7 @@ import numpy as np
 import pytest
 
 from prjax import study
+from prjax.config import config_to_dict
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 
@@ -31,7 +33,7 @@ def _fake_results(seeds=(0, 1, 2), failed=()):
                          "seconds": 120.0,
                          "metrics": {"rmse": r, "mae": r / 2, "rel": r / 5, "delta1": 0.9, "irmse": 0.1}})
         out[k] = recs
-    for k, r in (("classical", 0.50), ("nearest", 0.60), ("mean_sparse", 1.1)):
+    for k, r in (("linear", 0.45), ("classical", 0.50), ("nearest", 0.60), ("mean_sparse", 1.1)):
         out[k] = [{"variant": k, "seed": None, "metrics": {"rmse": r, "mae": r / 2, "rel": 0.2, "delta1": 0.5}}]
     return out
 
@@ -72,7 +74,7 @@ def test_variant_config_changes_one_field():
                               ("no_gf", "model.guided_filter", False), ("no_conf", "loss.use_confidence", False),
                               ("regression", "model.name", "regression")):
         c = study.variant_config(base, study.VARIANT_BY_KEY[key], 1)
-        a, b = study.config_dict(full), study.config_dict(c)
+        a, b = config_to_dict(full), config_to_dict(c)
         sec, name = field.split(".")
         assert b[sec][name] == value
         b[sec][name] = a[sec][name]
@@ -80,7 +82,7 @@ def test_variant_config_changes_one_field():
     assert base.model.plane_setup == "UR"       # base untouched
     e1 = study.eval_config(base, settings)
     e2 = study.eval_config(study.variant_config(base, study.VARIANT_BY_KEY["D4"], 2), settings)
-    assert study.config_dict(e1)["data"] == study.config_dict(e2)["data"] and e1.seed == e2.seed
+    assert config_to_dict(e1)["data"] == config_to_dict(e2)["data"] and e1.seed == e2.seed
 
 
 def test_summarize_and_compare():
@@ -176,9 +178,9 @@ def _check_report_structure(text: str, root: pathlib.Path, variant_keys, real_ex
         assert "classical fill" in text.split("## Real frames")[1]
 
 
-def _run_study(argv):
+def _run_study(argv, cwd):
     """``python -m prjax.study ARGV`` in a fresh process (so --quick can set its fast-compile XLA flags)."""
-    proc = subprocess.run([sys.executable, "-m", "prjax.study", *argv], cwd=REPO, capture_output=True,
+    proc = subprocess.run([sys.executable, "-m", "prjax.study", *argv], cwd=cwd, capture_output=True,
                           text=True, timeout=1800)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     return proc.stdout
@@ -187,19 +189,20 @@ def _run_study(argv):
 # The CI-size run trains a subset that still covers each kind of variant (the full model, a plane
 # setup, the regression baseline) and the learning-free baselines: every trained variant costs
 # about three network compiles, so all ten would not fit CI's time.
-QUICK_VARIANTS = ("full", "DA", "regression", "classical", "nearest", "mean_sparse")
+QUICK_VARIANTS = ("full", "DA", "regression", "linear", "classical", "nearest", "mean_sparse")
 
 
 @pytest.mark.slow
 def test_quick_study_end_to_end(tmp_path, realdata_or_none):
-    """``python -m prjax.study --quick``: variants trained a few steps, scored, reported."""
+    """``python -m prjax.study --quick``: variants trained a few steps, scored, reported; run from a
+    temporary working directory with relative paths only."""
     out, report = tmp_path / "out", tmp_path / "STUDY.md"
-    argv = ["--quick", "--out", str(out), "--report", str(report), "--variants", ",".join(QUICK_VARIANTS)]
+    argv = ["--quick", "--out", "out", "--report", "STUDY.md", "--variants", ",".join(QUICK_VARIANTS)]
     if realdata_or_none is None:
         argv.append("--no_real")
     else:
-        argv += ["--realdata", str(realdata_or_none), "--real_max_images", "1"]
-    log = _run_study(argv)
+        argv += ["--realdata", os.path.relpath(realdata_or_none, tmp_path), "--real_max_images", "1"]
+    log = _run_study(argv, cwd=tmp_path)
     assert "fast compilation" in log
     text = report.read_text()
     _check_report_structure(text, tmp_path, list(QUICK_VARIANTS), real_expected=realdata_or_none is not None)
@@ -225,7 +228,7 @@ def test_quick_study_end_to_end(tmp_path, realdata_or_none):
     assert not (out / "runs" / "DA" / "seed0" / "checkpoints").exists()
     # a second call reuses the finished runs (no training) and rewrites the report for the subset
     log = _run_study(["--quick", "--out", str(out), "--report", str(report),
-                      "--variants", "full,DA,classical", "--no_real"])
+                      "--variants", "full,DA,classical", "--no_real"], cwd=REPO)
     assert "full seed 0: reusing" in log and "DA seed 0: reusing" in log and "prjax train:" not in log
     _check_report_structure(report.read_text(), tmp_path, ["full", "DA", "classical"], real_expected=False)
 

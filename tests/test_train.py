@@ -19,7 +19,7 @@ import jax
 
 from prjax import checkpoint as ckpt_lib
 from prjax import train as train_lib
-from prjax.config import base_config, load_config_file
+from prjax.config import base_config, load_config_file, validate_config
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 
@@ -289,11 +289,11 @@ def test_optimizer_is_torch_adam_with_l2():
 # ---------------------------------------------------------------------- validation
 def test_validate_config_accepts_shipped_configs(tmp_path):
     for name in ("synthetic_tiny", "synthetic", "synthetic_outdoor"):
-        train_lib.validate_config(load_config_file(name))
+        validate_config(load_config_file(name))
     for name in ("nyu", "kitti"):
         c = load_config_file(name)
         c.data.path = str(tmp_path)
-        train_lib.validate_config(c)
+        validate_config(c)
 
 
 @pytest.mark.parametrize("field,value,match", [
@@ -309,20 +309,20 @@ def test_validate_config_accepts_shipped_configs(tmp_path):
 def test_validate_config_errors(field, value, match):
     c = small_config(**{field: value})
     with pytest.raises(ValueError, match=match):
-        train_lib.validate_config(c)
+        validate_config(c)
 
 
 def test_validate_config_batch_split_and_paths(tmp_path):
     c = small_config(batch_size=3)
     with pytest.raises(ValueError, match="cannot be split evenly over 2 device"):
-        train_lib.validate_config(c, num_devices=2)
-    train_lib.validate_config(small_config(batch_size=4), num_devices=2)
+        validate_config(c, num_devices=2)
+    validate_config(small_config(batch_size=4), num_devices=2)
     c = load_config_file("nyu")                       # no data.path
     with pytest.raises(ValueError, match="data.path is empty"):
-        train_lib.validate_config(c)
+        validate_config(c)
     c.data.path = str(tmp_path / "missing")
     with pytest.raises(ValueError, match="no such directory"):
-        train_lib.validate_config(c)
+        validate_config(c)
 
 
 def test_unknown_config_field_is_an_error():

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from prjax import viz
-from prjax.data.io import DataError, read_depth_png
+from prjax.data.io import read_depth_png
+from prjax.errors import DataError
 
 H, W = 24, 32
 

@@ -32,7 +32,7 @@ evaluation splits ignore ``epoch`` and draw their sparse points from
 ``pipeline.make_dataset(config.data, split, seed)`` picks one from the config;
 ``pipeline.BatchIterator`` batches it with background prefetch, per-epoch
 shuffling, sharding and exact resume (``state()`` / ``restore()``).  Bad input
-raises ``io.DataError`` (a ``ValueError``) naming the file.
+raises :class:`prjax.errors.DataError` (a ``ValueError``) naming the file.
 """
 
 BATCH_KEYS = ("rgb", "sparse", "gt", "K")

@@ -26,8 +26,10 @@ import pathlib
 
 import numpy as np
 
-from prjax.data.io import (IMAGE_EXTS, DataError, check_same_size, crop_intrinsics, crop_offsets, make_sample,
+from prjax.data.io import (IMAGE_EXTS, check_same_size, crop_intrinsics, crop_offsets, make_sample,
                            read_depth, read_intrinsics_txt, read_rgb)
+from prjax.errors import DataError
+from prjax.paths import absolute
 
 RGB_DIRS = ("image", "rgb")
 SPARSE_DIRS = ("sparse", "velodyne_raw")
@@ -94,7 +96,7 @@ class FolderDataset:
 
     def __init__(self, path, depth_scale: float = 256.0, height: int | None = None, width: int | None = None,
                  crop: str = "center", K=None, max_samples: int = 0, require_gt: bool = False):
-        self.root = pathlib.Path(path)
+        self.root = absolute(path)
         if not self.root.is_dir():
             raise DataError(f"folder not found: {self.root}")
         rgb_dir = _first_dir(self.root, RGB_DIRS)

@@ -14,13 +14,11 @@ import pathlib
 import cv2
 import numpy as np
 
+from prjax.errors import DataError
+from prjax.paths import absolute
+
 # OpenCV's own threads fight with the pipeline's worker threads; one each.
 cv2.setNumThreads(1)
-
-
-class DataError(ValueError):
-    """Bad or missing input data; the message names the file."""
-
 
 PathLike = str | os.PathLike
 
@@ -33,7 +31,7 @@ MAX_PLAUSIBLE_MEDIAN = 200.0
 
 
 def _require_file(path: PathLike) -> pathlib.Path:
-    p = pathlib.Path(path)
+    p = absolute(path)
     if not p.is_file():
         raise DataError(f"file not found: {p}")
     return p

@@ -36,9 +36,11 @@ import pathlib
 import numpy as np
 
 from prjax.data.folder import FolderDataset
-from prjax.data.io import (DataError, check_same_size, color_jitter, crop_intrinsics, crop_offsets,
+from prjax.data.io import (check_same_size, color_jitter, crop_intrinsics, crop_offsets,
                            flip_intrinsics, make_sample, read_depth_png, read_intrinsics_txt, read_kitti_calib,
                            read_rgb)
+from prjax.errors import DataError
+from prjax.paths import absolute
 
 # 2011_09_26 P_rect_02 (left colour camera, 1242x375): the default K without calib files.
 DEFAULT_K = np.array([[721.5377, 0.0, 609.5593], [0.0, 721.5377, 172.8540], [0.0, 0.0, 1.0]], np.float32)
@@ -54,7 +56,7 @@ class KITTIDataset:
                  raw_root=None, velodyne_root=None, annotated_root=None, cameras=CAMERAS):
         if split not in SPLITS:
             raise ValueError(f"KITTI split must be one of {SPLITS}, got {split!r}")
-        self.root = pathlib.Path(root)
+        self.root = absolute(root)
         if not self.root.is_dir():
             raise DataError(f"KITTI root is not a folder: {self.root}")
         self.split, self.seed = split, int(seed)
@@ -85,10 +87,10 @@ class KITTIDataset:
             if not frames:
                 raise DataError(f"empty folder: no velodyne_raw PNGs in {sp_dir}")
         else:
-            vel = pathlib.Path(velodyne_root) if velodyne_root else self.root / "data_depth_velodyne"
-            ann = pathlib.Path(annotated_root) if annotated_root else self.root / "data_depth_annotated"
+            vel = absolute(velodyne_root) if velodyne_root else self.root / "data_depth_velodyne"
+            ann = absolute(annotated_root) if annotated_root else self.root / "data_depth_annotated"
             if raw_root:
-                raw = pathlib.Path(raw_root)
+                raw = absolute(raw_root)
             else:
                 raw = self.root / "raw" if (self.root / "raw").is_dir() else self.root
             split_dir = vel / split

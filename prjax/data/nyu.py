@@ -36,8 +36,10 @@ import cv2
 import h5py
 import numpy as np
 
-from prjax.data.io import (DataError, check_metres, check_same_size, color_jitter, flip_intrinsics, make_sample,
+from prjax.data.io import (check_metres, check_same_size, color_jitter, flip_intrinsics, make_sample,
                            scale_intrinsics)
+from prjax.errors import DataError
+from prjax.paths import absolute
 from prjax.data.sparse import eval_rng, uniform_sparse
 
 # NYU Depth V2 Kinect colour camera, 640x480 (MANIFEST; NYU toolbox values).
@@ -46,7 +48,7 @@ KINECT_K = np.array([[518.8579, 0.0, 325.5824], [0.0, 519.4696, 253.7362], [0.0,
 
 def read_nyu_h5(path) -> tuple[np.ndarray, np.ndarray]:
     """(rgb (H, W, 3) uint8, depth (H, W) float32 m) from one sparse-to-dense h5 file."""
-    p = pathlib.Path(path)
+    p = absolute(path)
     if not p.is_file():
         raise DataError(f"file not found: {p}")
     try:
@@ -88,7 +90,7 @@ class NYUDataset:
                  K: np.ndarray | None = None):
         if split not in ("train", "val"):
             raise ValueError(f"NYU split must be 'train' or 'val', got {split!r}")
-        self.root = pathlib.Path(root)
+        self.root = absolute(root)
         if not self.root.is_dir():
             raise DataError(f"NYU root is not a folder: {self.root}")
         sub = self.root / split

@@ -46,13 +46,68 @@ from collections import deque
 import numpy as np
 
 from prjax.data import BATCH_KEYS
-from prjax.data.io import DataError
+from prjax.data.folder import FolderDataset
+from prjax.data.kitti import KITTIDataset
+from prjax.data.nyu import NYUDataset
+from prjax.data.synthetic import SyntheticDataset
+from prjax.errors import DataError
+from prjax.paths import absolute
 
 _SENTINEL_END = "end"
 _SENTINEL_ERR = "error"
 
 
 # ----------------------------------------------------------------------------- datasets
+
+def _augmentation(c, is_train: bool) -> dict:
+    return dict(augment=bool(c.get("augment", True)) and is_train,
+                aug_scale=bool(c.get("aug_scale", True)), aug_rotate=bool(c.get("aug_rotate", True)),
+                aug_color=bool(c.get("aug_color", True)), aug_flip=bool(c.get("aug_flip", True)))
+
+
+def _synthetic(c, split: str, seed: int):
+    if split not in ("train", "val"):
+        raise ValueError(f"synthetic data has splits 'train' and 'val', got {split!r}")
+    sparse = c.sparse
+    if sparse == "given":  # nothing is on disk: the natural sensor of the scene
+        sparse = "lidar" if c.scene == "outdoor" else "uniform"
+    size = int(c.train_size) if split == "train" else int(c.val_size)
+    return SyntheticDataset(scene=c.scene, size=size, height=int(c.height), width=int(c.width), seed=seed,
+                            split=split, sparse=sparse, num_sparse=int(c.num_sparse))
+
+
+def _nyu(c, split: str, seed: int):
+    cap = 0 if split == "train" else int(c.get("val_size", 0))
+    return NYUDataset(_root(c), split=split, height=int(c.height), width=int(c.width), seed=seed,
+                      num_sparse=int(c.num_sparse), max_samples=cap, **_augmentation(c, split == "train"))
+
+
+def _kitti(c, split: str, seed: int):
+    is_train = split == "train"
+    root = _root(c)
+    ksplit = split
+    if split == "val":
+        ksplit = "selval" if (root / "depth_selection" / "val_selection_cropped").is_dir() else "val"
+    aug = _augmentation(c, is_train)
+    return KITTIDataset(root, split=ksplit, height=int(c.height) if is_train else 352, width=int(c.width),
+                        seed=seed, max_samples=0 if is_train else int(c.get("val_size", 0)),
+                        augment=aug["augment"], aug_color=aug["aug_color"], aug_flip=aug["aug_flip"])
+
+
+def _folder(c, split: str, seed: int):
+    return FolderDataset(_root(c), height=int(c.height) or None, width=int(c.width) or None,
+                         max_samples=0 if split == "train" else int(c.get("val_size", 0)))
+
+
+def _root(c) -> pathlib.Path:
+    if not c.path:
+        raise DataError(f"config.data.path must name the {c.dataset} dataset root")
+    return absolute(c.path)
+
+
+# The dataset registry: config.data.dataset -> builder(data_config, split, seed).
+DATASETS = {"synthetic": _synthetic, "nyu": _nyu, "kitti": _kitti, "folder": _folder}
+
 
 def make_dataset(data_config, split: str, seed: int):
     """The dataset named by ``data_config.dataset`` for ``split`` ("train" | "val").
@@ -71,44 +126,24 @@ def make_dataset(data_config, split: str, seed: int):
                height/width are set and the frames are larger).
     ``val_size`` > 0 caps the number of validation frames for the file-based sources.
     """
-    c = data_config
-    name = c.dataset
-    is_train = split == "train"
-    cap = 0 if is_train else int(c.get("val_size", 0))
-    aug = dict(augment=bool(c.get("augment", True)) and is_train,
-               aug_scale=bool(c.get("aug_scale", True)), aug_rotate=bool(c.get("aug_rotate", True)),
-               aug_color=bool(c.get("aug_color", True)), aug_flip=bool(c.get("aug_flip", True)))
-    if name == "synthetic":
-        from prjax.data.synthetic import SyntheticDataset
-        if split not in ("train", "val"):
-            raise ValueError(f"synthetic data has splits 'train' and 'val', got {split!r}")
-        sparse = c.sparse
-        if sparse == "given":  # nothing is on disk: the natural sensor of the scene
-            sparse = "lidar" if c.scene == "outdoor" else "uniform"
-        size = int(c.train_size) if is_train else int(c.val_size)
-        return SyntheticDataset(scene=c.scene, size=size, height=int(c.height), width=int(c.width), seed=seed,
-                                split=split, sparse=sparse, num_sparse=int(c.num_sparse))
-    if not c.path:
-        raise DataError(f"config.data.path must name the {name} dataset root")
-    if name == "nyu":
-        from prjax.data.nyu import NYUDataset
-        return NYUDataset(c.path, split=split, height=int(c.height), width=int(c.width), seed=seed,
-                          num_sparse=int(c.num_sparse), max_samples=cap, **aug)
-    if name == "kitti":
-        from prjax.data.kitti import KITTIDataset
-        ksplit = split
-        if split == "val":
-            sel = pathlib.Path(c.path) / "depth_selection" / "val_selection_cropped"
-            ksplit = "selval" if sel.is_dir() else "val"
-        height = int(c.height) if is_train else 352
-        return KITTIDataset(c.path, split=ksplit, height=height, width=int(c.width), seed=seed,
-                            max_samples=cap, augment=aug["augment"], aug_color=aug["aug_color"],
-                            aug_flip=aug["aug_flip"])
-    if name == "folder":
-        from prjax.data.folder import FolderDataset
-        return FolderDataset(c.path, height=int(c.height) or None, width=int(c.width) or None,
-                             max_samples=cap)
-    raise ValueError(f"unknown config.data.dataset {name!r}: synthetic | nyu | kitti | folder")
+    name = data_config.dataset
+    if name not in DATASETS:
+        raise DataError(f"unknown config.data.dataset {name!r}: expected one of {tuple(DATASETS)}")
+    return DATASETS[name](data_config, split, seed)
+
+
+def pad_batch(batch: dict | None, rows: int, image_shape) -> tuple[dict, int]:
+    """``rgb``/``sparse``/``gt`` of a host batch padded to ``rows`` with empty frames (gt = 0, so they
+    count for no metric; sparse = 0) -> (padded batch, number of real rows). ``None`` = no rows."""
+    h, w = image_shape
+    n = 0 if batch is None else len(batch["rgb"])
+    out = {}
+    for k, c in (("rgb", 3), ("sparse", 1), ("gt", 1)):
+        v = np.zeros((0, h, w, c), np.float32) if n == 0 else np.asarray(batch[k], np.float32)
+        if n < rows:
+            v = np.concatenate([v, np.zeros((rows - n, h, w, c), np.float32)])
+        out[k] = v
+    return out, n
 
 
 # ----------------------------------------------------------------------------- batching

@@ -1,0 +1,50 @@
+"""Dense depth for your own frames (``python -m prjax.predict`` / ``prjax-predict``).
+
+    python -m prjax.predict --checkpoint runs/nyu --rgb frame.png --sparse frame_sparse.png --out pred/
+    python -m prjax.predict --checkpoint runs/kitti --rgb image/ --sparse velodyne_raw/ --gt groundtruth_depth/ \\
+        --out pred/
+    python -m prjax.predict --checkpoint runs/kitti --rgb test/image --sparse test/velodyne_raw \\
+        --out submission/ --kitti_submission
+
+Inputs, outputs and formats: :mod:`prjax.predict`.
+"""
+from __future__ import annotations
+
+import sys
+from typing import Sequence
+
+from prjax import cli
+from prjax.predict import match_frames, predict_frames
+
+
+def build_parser():
+    p = cli.parser("python -m prjax.predict", "Dense depth for your own RGB + sparse depth frames "
+                   "(16-bit PNG / .npy).")
+    cli.add_checkpoint_arguments(p)
+    p.add_argument("--rgb", type=cli.path, required=True, help="an image file or a folder of images")
+    p.add_argument("--sparse", type=cli.path, required=True,
+                   help="a sparse depth file (16-bit PNG or .npy) or a folder")
+    p.add_argument("--gt", type=cli.path, help="optional ground truth (file or folder) for error maps and RMSE")
+    p.add_argument("--depth_scale", type=float, default=256.0, help="16-bit PNG value per metre (inputs)")
+    p.add_argument("--out", type=cli.path, required=True, help="output folder")
+    p.add_argument("--kitti_submission", action="store_true",
+                   help="only 16-bit PNGs named like the sparse inputs (KITTI benchmark layout)")
+    p.add_argument("--no_panels", action="store_true", help="skip the colourised panels")
+    p.add_argument("--quiet", action="store_true")
+    return p
+
+
+def _main(args, overrides) -> int:
+    frames = match_frames(args.rgb, args.sparse, args.gt)
+    ck = cli.load_network(args, overrides)
+    predict_frames(ck, frames, args.out, depth_scale=args.depth_scale, kitti_submission=args.kitti_submission,
+                   panels=not args.no_panels, verbose=not args.quiet)
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    return cli.run(_main, build_parser(), argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
