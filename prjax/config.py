@@ -29,7 +29,9 @@ from ml_collections.config_flags import config_path, tuple_parser
 from prjax import pr
 from prjax.data import pipeline
 from prjax.errors import ConfigError
+from prjax.losses import RESIDUAL_FROM_DEPTH
 from prjax.model import MODELS
+from prjax.prior import PRIORS
 from prjax.paths import absolute
 
 CONFIG_DIR = pathlib.Path(__file__).resolve().parents[1] / "configs"
@@ -80,11 +82,15 @@ def base_config() -> ml_collections.ConfigDict:
     c.model.dtype = "float32"         # compute dtype: "float32" | "bfloat16" (params stay fp32)
     c.model.conv_impl = "fast"        # strided convs: "fast" (prjax.conv, s2d input gradient) | "xla" (nn.Conv);
                                       # the same function, ~0.9x train step time (bench/RESULTS.md)
+    c.model.prior = "none"            # "none" (the paper) | "pyramid": a dense push-pull interpolation of the
+                                      # sparse points as a fourth input (prjax/prior.py, pretrained/REPORT.md)
 
     # --- loss (prjax/losses.py) ---
     c.loss = ml_collections.ConfigDict()
     c.loss.ce_weight = 0.7            # lambda of L_P
     c.loss.use_confidence = True      # confidence-weighted residual loss (sec. 3.4)
+    c.loss.residual_from_depth = "all"  # pixels whose L_D trains the residual: "all" (the paper) | "reachable"
+                                      # (|gt - planes-only depth| < d_step / 2; prjax/losses.py)
 
     # --- data (prjax/data/) ---
     c.data = ml_collections.ConfigDict()
@@ -225,6 +231,10 @@ def validate_config(config: ml_collections.ConfigDict, *, num_devices: int | Non
     need(isinstance(m.gf_radius, int) and m.gf_radius >= 1, f"model.gf_radius={m.gf_radius!r}: need an int >= 1")
     need(m.gf_eps > 0, f"model.gf_eps={m.gf_eps}: need > 0")
     need(0 <= config.loss.ce_weight, f"loss.ce_weight={config.loss.ce_weight}: need >= 0")
+    need(m.prior in PRIORS, f"model.prior={m.prior!r}: expected one of {PRIORS}")
+    need(m.prior == "none" or m.name == "prnet", f"model.prior={m.prior!r} needs model.name='prnet'")
+    need(config.loss.residual_from_depth in RESIDUAL_FROM_DEPTH,
+         f"loss.residual_from_depth={config.loss.residual_from_depth!r}: expected one of {RESIDUAL_FROM_DEPTH}")
 
     need(d.dataset in datasets, f"data.dataset={d.dataset!r}: unknown dataset; expected one of {datasets}")
     need(d.sparse in SPARSE_MODES, f"data.sparse={d.sparse!r}: expected one of {SPARSE_MODES}")

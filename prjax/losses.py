@@ -27,7 +27,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from prjax import depth as depth_lib
 from prjax import pr
+
+RESIDUAL_FROM_DEPTH = ("all", "reachable")
 
 
 def _valid(gt):
@@ -52,7 +55,7 @@ def _cross_entropy(logits, target):
 
 
 def pr_loss(outputs: dict, gt, planes, *, num_planes: int, ce_weight: float = 0.7,
-            use_confidence: bool = True):
+            use_confidence: bool = True, residual_from_depth: str = "all"):
     """PR-Net loss ``L = L_D + ce_weight*CE(l) + CE(l_refined) + L_R / D`` (sec. 3.5).
 
     ``outputs`` needs ``depth`` (B,H,W,1), ``logits`` and ``refined_logits``
@@ -60,7 +63,18 @@ def pr_loss(outputs: dict, gt, planes, *, num_planes: int, ce_weight: float = 0.
     ``residual`` (B,H,W,1). Returns ``(loss, terms)``; ``terms`` holds the
     unweighted means ``depth_l1``, ``ce`` (initial logits), ``ce_refined``,
     ``residual`` (L_R) and ``loss``.
+
+    ``residual_from_depth`` chooses which pixels' depth loss L_D trains the residual branch:
+    ``"all"`` (the paper) or ``"reachable"`` (prjax's option): only where the planes-only depth
+    ``E = sum_p d_p sigma_p`` is within half a plane step of the ground truth, i.e. where some
+    residual in (-1/2, 1/2) can make the depth right. Elsewhere L_D's pull on ``r_pred`` is
+    ``d_step * sign(error)`` towards a bound the residual cannot pass, which drives its ``tanh``
+    into saturation (``pretrained/REPORT.md``); there the plane classification has to move
+    instead. The loss value is the same either way (``outputs`` then also needs
+    ``plane_depth`` and ``d_step``, as :func:`prjax.depth.predict_depth` gives them).
     """
+    if residual_from_depth not in RESIDUAL_FROM_DEPTH:
+        raise ValueError(f"residual_from_depth must be one of {RESIDUAL_FROM_DEPTH}, got {residual_from_depth!r}")
     gt = _valid(gt)
     b, h, w, _ = gt.shape
     pr._check_planes(planes, b)
@@ -72,7 +86,17 @@ def pr_loss(outputs: dict, gt, planes, *, num_planes: int, ce_weight: float = 0.
     _check_same("residual", outputs["residual"], (b, h, w, 1))
     _check_same("logits", logits, (b, h, w, num_planes))
     _check_same("refined_logits", refined, (b, h, w, num_planes))
-    return _pr_loss(jnp.asarray(outputs["depth"]), jnp.asarray(logits), jnp.asarray(refined),
+    depth = jnp.asarray(outputs["depth"])
+    if residual_from_depth == "reachable":
+        for k in ("plane_depth", "d_step"):
+            _check_same(k, outputs[k], (b, h, w, 1))
+        e = jnp.asarray(outputs["plane_depth"], jnp.float32)
+        step = jnp.asarray(outputs["d_step"], jnp.float32)
+        r = jnp.asarray(outputs["residual"], jnp.float32)
+        reachable = jax.lax.stop_gradient(jnp.abs(gt - e) < 0.5 * step)
+        depth = depth_lib.read_out(e, jnp.where(reachable, r, jax.lax.stop_gradient(r)), step,
+                                   jnp.asarray(planes, jnp.float32))
+    return _pr_loss(depth, jnp.asarray(logits), jnp.asarray(refined),
                     jnp.asarray(outputs["residual"]), gt, jnp.asarray(planes, jnp.float32),
                     jnp.asarray(ce_weight, jnp.float32), int(num_planes), bool(use_confidence))
 

@@ -13,6 +13,9 @@ Architecture (the same layer sizes as the PyTorch yardstick in ../shared/bench):
     decoder R: the same blocks; block k's output is summed with decoder P's block-k output
                (before P's encoder skip: late fusion as in the reference), conv3x3 -> 1,
                r_pred = 0.5 tanh(.)  in [-0.5, 0.5]
+    prior:     (``prior="pyramid"``, prjax's addition, prjax/prior.py) a dense push-pull interpolation
+               of the sparse points in PR form (one-hot plane D, residual 1, support 1)
+               -> conv3x3+BN+ReLU -> 8 ch, concatenated with the three inputs above (72 ch)
     guide:     conv3x3(3->32)+BN+ReLU, conv3x3(32->D)  on the RGB -> D-channel guide
     refined_logits = guided_filter(guide, logits, gf_radius, gf_eps)   (channel-wise, eq. 5)
     depth, probabilities, confidence, plane_index = depth.predict_depth(refined, r_pred, planes)
@@ -42,9 +45,11 @@ from prjax import depth as depth_lib
 from prjax import guided_filter as gf_lib
 from prjax import losses
 from prjax import pr
+from prjax import prior as prior_lib
 from prjax.layers import ConvBNReLU, DeconvBNReLU, ResNet18Encoder, check_conv_impl, conv_init
 
-OUTPUT_KEYS = ("depth", "logits", "refined_logits", "probabilities", "confidence", "plane_index", "residual")
+OUTPUT_KEYS = ("depth", "logits", "refined_logits", "probabilities", "confidence", "plane_index", "residual",
+               "plane_depth", "d_step")
 
 STRIDE = 32                                   # total down-sampling of the encoder
 DECODER_WIDTHS = (256, 128, 64, 64, 64)       # 1/16, 1/8, 1/4, 1/2, 1
@@ -98,6 +103,14 @@ def prepare_inputs(rgb, sparse, planes):
             _pad(residual_map.astype(jnp.float32), ph, pw, "constant"))
 
 
+def prior_inputs(sparse, planes):
+    """The dense prior of ``sparse`` (:func:`prjax.prior.pyramid_fill`) in PR form: one-hot plane (D),
+    residual (1) and support (1) channels, (B, H, W, D + 2) float32 (a sample without points: zeros, support 1)."""
+    dense, support = prior_lib.pyramid_fill(sparse)
+    mask, res = pr.sparse_to_inputs(dense, planes)
+    return jnp.concatenate([mask, res, support], axis=-1)
+
+
 class Decoder(nn.Module):
     """Deconv blocks 1/32 -> 1; ``adds[k]`` (or None) is summed onto block k's output.
 
@@ -126,6 +139,7 @@ class PRNet(nn.Module):
     gf_eps: float = 1e-2
     dtype: Any = jnp.float32
     conv_impl: str = DEFAULT_CONV_IMPL  # strided convs: "xla" (nn.Conv) | "fast" (prjax.conv), see layers.py
+    prior: str = "none"                 # "none" (the paper) | "pyramid" (prjax/prior.py)
 
     @nn.compact
     def __call__(self, rgb, sparse, planes, train: bool):
@@ -133,11 +147,15 @@ class PRNet(nn.Module):
         b, h, w, _ = rgb.shape
         planes = planes.astype(jnp.float32)
         rgb_p, mask_p, res_p = prepare_inputs(rgb, sparse, planes)
-        x = jnp.concatenate([
+        feats = [
             ConvBNReLU(48, dtype=self.dtype, name="rgb_in")(rgb_p, train),
             ConvBNReLU(8, dtype=self.dtype, name="plane_in")(mask_p, train),
             ConvBNReLU(8, dtype=self.dtype, name="residual_in")(res_p, train),
-        ], axis=-1)
+        ]
+        if self.prior == "pyramid":
+            feats.append(ConvBNReLU(8, dtype=self.dtype, name="prior_in")(
+                _pad(prior_inputs(sparse, planes), _pad_amount(h), _pad_amount(w), "constant"), train))
+        x = jnp.concatenate(feats, axis=-1)
         f0, f1, f2, f3, f4 = ResNet18Encoder(dtype=self.dtype, conv_impl=self.conv_impl, name="encoder")(x, train)
 
         raw_p, feat_p = Decoder(dtype=self.dtype, name="decoder_p")(f4, (f3, f2, f1, f0, None), train)
@@ -154,15 +172,7 @@ class PRNet(nn.Module):
             refined = logits
 
         d = depth_lib.predict_depth(refined, r_pred, planes)
-        return {
-            "depth": d["depth"],
-            "logits": logits,
-            "refined_logits": refined,
-            "probabilities": d["probabilities"],
-            "confidence": d["confidence"],
-            "plane_index": d["plane_index"],
-            "residual": r_pred,
-        }
+        return dict(d, logits=logits, refined_logits=refined, residual=r_pred)
 
 
 class RegressionNet(nn.Module):
@@ -205,12 +215,13 @@ def parse_dtype(name) -> Any:
 def _prnet(model_config, dtype, conv_impl) -> nn.Module:
     return PRNet(num_planes=int(model_config.num_planes), use_guided_filter=bool(model_config.guided_filter),
                  gf_radius=int(model_config.gf_radius), gf_eps=float(model_config.gf_eps), dtype=dtype,
-                 conv_impl=conv_impl)
+                 conv_impl=conv_impl, prior=str(model_config.get("prior", "none")))
 
 
 def _prnet_loss(outputs, gt, planes, loss_config, model_config):
     return losses.pr_loss(outputs, gt, planes, num_planes=int(model_config.num_planes),
-                          ce_weight=float(loss_config.ce_weight), use_confidence=bool(loss_config.use_confidence))
+                          ce_weight=float(loss_config.ce_weight), use_confidence=bool(loss_config.use_confidence),
+                          residual_from_depth=str(loss_config.get("residual_from_depth", "all")))
 
 
 def _regression(model_config, dtype, conv_impl) -> nn.Module:
