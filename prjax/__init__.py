@@ -44,13 +44,9 @@ def enable_compilation_cache(directory: str | None = None) -> None:
     """Keep compiled steps across processes in JAX's persistent cache (the full network takes
     tens of seconds to compile on CPU). The directory is ``directory``, else ``$PRJAX_JAX_CACHE``,
     else ``<repo>/.jax_cache``; an already configured cache directory is left as it is."""
-    import os
-    import pathlib
-
-    import jax
+    import jax  # noqa: PLC0415 -- `import prjax` (errors, paths, configs) does not need JAX
 
     if not jax.config.jax_compilation_cache_dir:
-        default = pathlib.Path(__file__).resolve().parents[1] / ".jax_cache"
-        jax.config.update("jax_compilation_cache_dir",
-                          directory or os.environ.get("PRJAX_JAX_CACHE", str(default)))
+        default = _os.path.join(_os.path.dirname(_os.path.dirname(_os.path.abspath(__file__))), ".jax_cache")
+        jax.config.update("jax_compilation_cache_dir", directory or _os.environ.get("PRJAX_JAX_CACHE", default))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)

@@ -47,6 +47,7 @@ from typing import Any, Sequence
 import jax
 import numpy as np
 import orbax.checkpoint as ocp
+from jax.experimental import multihost_utils
 
 from prjax import model as model_lib
 from prjax.config import apply_overrides, config_from_dict, config_to_dict, load_config_file
@@ -57,6 +58,9 @@ log = logging.getLogger("prjax.checkpoint")
 
 CONFIG_FILE = "config.json"
 STEP_FOLDERS = ("checkpoints", "best")
+# Shipped weights (pretrained/<name>/: config.json + checkpoints/<step>/ with params and batch_stats only):
+# ``--checkpoint pretrained/indoor`` or just ``--checkpoint indoor`` finds them from any directory.
+PRETRAINED_DIR = pathlib.Path(__file__).resolve().parents[1] / "pretrained"
 # config.model fields that may differ between a checkpoint and the resuming run or the
 # evaluating config (they do not change the parameters or what the outputs mean).
 COMPATIBLE_MODEL_FIELDS = ("dtype",)
@@ -153,7 +157,6 @@ def _host_copy(tree):
 
 def _sync(name: str) -> None:
     if jax.process_count() > 1:
-        from jax.experimental import multihost_utils  # noqa: PLC0415 -- multi-process runs only
         multihost_utils.sync_global_devices(name)
 
 
@@ -387,7 +390,11 @@ def resolve_checkpoint(path, which: str = "best") -> tuple[pathlib.Path, pathlib
         raise CheckpointError(f"--which must be 'best' or 'latest', got {which!r}")
     p = absolute(path)
     if not p.exists():
-        raise CheckpointError(f"checkpoint not found: {p}")
+        shipped = _shipped(path)
+        if shipped is None:
+            raise CheckpointError(f"checkpoint not found: {p}" + (
+                f" (shipped models: {', '.join(pretrained_names())})" if pretrained_names() else ""))
+        p = shipped
 
     def workdir_of(wd):
         return wd if (wd / CONFIG_FILE).is_file() else None
@@ -407,6 +414,43 @@ def resolve_checkpoint(path, which: str = "best") -> tuple[pathlib.Path, pathlib
     raise CheckpointError(f"{p} is not a prjax checkpoint: expected a training work directory (with "
                           "checkpoints/ and config.json), its checkpoints/ folder or a step directory "
                           "checkpoints/<step>/")
+
+
+def pretrained_names() -> list[str]:
+    """The models shipped in the repository's ``pretrained/`` folder."""
+    if not PRETRAINED_DIR.is_dir():
+        return []
+    return sorted(d.name for d in PRETRAINED_DIR.iterdir() if (d / CONFIG_FILE).is_file())
+
+
+def _shipped(path) -> pathlib.Path | None:
+    """``pretrained/<name>`` or ``<name>`` (relative, not found from here) -> the shipped model folder."""
+    rel = pathlib.PurePath(path)
+    if rel.is_absolute():
+        return None
+    parts = rel.parts[1:] if rel.parts[:1] == ("pretrained",) else rel.parts
+    cand = PRETRAINED_DIR.joinpath(*parts) if parts else None
+    return cand if cand is not None and cand.exists() else None
+
+
+def save_inference_checkpoint(ck: "Checkpoint", out) -> pathlib.Path:
+    """Write the network of ``ck`` as a slim work directory ``out`` (``config.json`` and
+    ``checkpoints/<step>/`` holding only ``params``, ``batch_stats`` and ``step``: no optimiser state,
+    a third of a training checkpoint), loadable by :func:`load_checkpoint` like any work directory."""
+    out = absolute(out)
+    step_dir = out / "checkpoints" / str(int(ck.step))
+    if step_dir.exists():
+        raise OutputError(f"{step_dir} exists already; choose a new folder (shipped weights are never overwritten)")
+    save_config(out, ck.config)
+    tree = {"params": jax.device_get(ck.variables["params"]), "step": np.int64(ck.step)}
+    if "batch_stats" in ck.variables:
+        tree["batch_stats"] = jax.device_get(ck.variables["batch_stats"])
+    try:
+        with ocp.StandardCheckpointer() as c:
+            c.save(step_dir / "state", tree)
+    except Exception as e:  # noqa: BLE001 -- orbax raises many kinds
+        raise OutputError(f"cannot write the checkpoint {step_dir}: {_cause(e)}") from e
+    return out
 
 
 def _restore_state(step_dir: pathlib.Path) -> dict:

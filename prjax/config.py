@@ -29,7 +29,7 @@ from ml_collections.config_flags import config_path, tuple_parser
 from prjax import pr
 from prjax.data import pipeline
 from prjax.errors import ConfigError
-from prjax.losses import RESIDUAL_FROM_DEPTH
+from prjax.losses import RESIDUAL_FROM_DEPTH, RESIDUAL_TARGETS
 from prjax.model import MODELS
 from prjax.prior import PRIORS
 from prjax.paths import absolute
@@ -84,6 +84,7 @@ def base_config() -> ml_collections.ConfigDict:
                                       # the same function, ~0.9x train step time (bench/RESULTS.md)
     c.model.prior = "none"            # "none" (the paper) | "pyramid": a dense push-pull interpolation of the
                                       # sparse points as a fourth input (prjax/prior.py, pretrained/REPORT.md)
+    c.model.prior_skip = False        # with a prior: the heads start from it and learn corrections (prjax/model.py)
 
     # --- loss (prjax/losses.py) ---
     c.loss = ml_collections.ConfigDict()
@@ -91,6 +92,8 @@ def base_config() -> ml_collections.ConfigDict:
     c.loss.use_confidence = True      # confidence-weighted residual loss (sec. 3.4)
     c.loss.residual_from_depth = "all"  # pixels whose L_D trains the residual: "all" (the paper) | "reachable"
                                       # (|gt - planes-only depth| < d_step / 2; prjax/losses.py)
+    c.loss.residual_target = "nearest_plane"  # what L_R pulls r_pred to: "nearest_plane" (the paper's r_gt) |
+                                      # "readout" ((gt - planes-only depth) / d_step: what the read-out needs)
 
     # --- data (prjax/data/) ---
     c.data = ml_collections.ConfigDict()
@@ -103,6 +106,12 @@ def base_config() -> ml_collections.ConfigDict:
     c.data.val_size = 64              # synthetic only / cap on validation samples (0 = all)
     c.data.sparse = "uniform"         # "uniform" | "lidar" | "given" (sparse input read from disk)
     c.data.num_sparse = 500           # uniform sampling: points per image
+    # synthetic training data made more like real frames (prjax/data/synthetic.py; pretrained/REPORT.md):
+    c.data.sparse_density_range = (0.0, 0.0)  # (lo, hi) > 0: points per pixel, log-uniform per training frame
+    c.data.sparse_patterns = ("uniform",)     # training patterns mixed per frame: uniform | scanlines | keypoints
+    c.data.sensor_effects = False     # structured-light depth: noise ~ z^2, quantisation, holes (prjax/data/sensor.py)
+    c.data.appearance_aug = False     # camera effects on training RGB: gamma, jitter, blur, noise, JPEG
+    c.data.clutter = False            # indoor rooms 2-10 m deep, more objects, furniture against the walls
     c.data.augment = True             # training augmentation (each part below switchable)
     c.data.aug_scale = True
     c.data.aug_rotate = True
@@ -233,8 +242,11 @@ def validate_config(config: ml_collections.ConfigDict, *, num_devices: int | Non
     need(0 <= config.loss.ce_weight, f"loss.ce_weight={config.loss.ce_weight}: need >= 0")
     need(m.prior in PRIORS, f"model.prior={m.prior!r}: expected one of {PRIORS}")
     need(m.prior == "none" or m.name == "prnet", f"model.prior={m.prior!r} needs model.name='prnet'")
+    need(not m.prior_skip or m.prior != "none", "model.prior_skip=True needs a model.prior")
     need(config.loss.residual_from_depth in RESIDUAL_FROM_DEPTH,
          f"loss.residual_from_depth={config.loss.residual_from_depth!r}: expected one of {RESIDUAL_FROM_DEPTH}")
+    need(config.loss.residual_target in RESIDUAL_TARGETS,
+         f"loss.residual_target={config.loss.residual_target!r}: expected one of {RESIDUAL_TARGETS}")
 
     need(d.dataset in datasets, f"data.dataset={d.dataset!r}: unknown dataset; expected one of {datasets}")
     need(d.sparse in SPARSE_MODES, f"data.sparse={d.sparse!r}: expected one of {SPARSE_MODES}")

@@ -31,6 +31,10 @@ from prjax import depth as depth_lib
 from prjax import pr
 
 RESIDUAL_FROM_DEPTH = ("all", "reachable")
+RESIDUAL_TARGETS = ("nearest_plane", "readout")
+# the readout target is kept inside the open range of r_pred = tanh(.) / 2, so that L1 never pushes
+# the tanh towards its asymptote
+_TARGET_BOUND = 0.49
 
 
 def _valid(gt):
@@ -55,7 +59,7 @@ def _cross_entropy(logits, target):
 
 
 def pr_loss(outputs: dict, gt, planes, *, num_planes: int, ce_weight: float = 0.7,
-            use_confidence: bool = True, residual_from_depth: str = "all"):
+            use_confidence: bool = True, residual_from_depth: str = "all", residual_target: str = "nearest_plane"):
     """PR-Net loss ``L = L_D + ce_weight*CE(l) + CE(l_refined) + L_R / D`` (sec. 3.5).
 
     ``outputs`` needs ``depth`` (B,H,W,1), ``logits`` and ``refined_logits``
@@ -72,9 +76,19 @@ def pr_loss(outputs: dict, gt, planes, *, num_planes: int, ce_weight: float = 0.
     into saturation (``pretrained/REPORT.md``); there the plane classification has to move
     instead. The loss value is the same either way (``outputs`` then also needs
     ``plane_depth`` and ``d_step``, as :func:`prjax.depth.predict_depth` gives them).
+
+    ``residual_target`` is what L_R pulls ``r_pred`` towards: ``"nearest_plane"`` (the paper's
+    ``r_gt`` of ``encode(gt)``, relative to the nearest plane) or ``"readout"`` (prjax's option): the
+    residual that makes the paper's read-out exact, ``(gt - E) / d_step(p_hat)`` (clipped to
+    +-0.49, E and d_step without gradient). The read-out adds ``r_pred * d_step`` to the soft
+    expectation ``E``, not to ``d_p_hat``; wherever the softmax is not one-hot the two targets
+    differ, and L_D and the paper's L_R then pull the residual towards different values
+    (``pretrained/REPORT.md``). With ``"readout"`` both agree.
     """
     if residual_from_depth not in RESIDUAL_FROM_DEPTH:
         raise ValueError(f"residual_from_depth must be one of {RESIDUAL_FROM_DEPTH}, got {residual_from_depth!r}")
+    if residual_target not in RESIDUAL_TARGETS:
+        raise ValueError(f"residual_target must be one of {RESIDUAL_TARGETS}, got {residual_target!r}")
     gt = _valid(gt)
     b, h, w, _ = gt.shape
     pr._check_planes(planes, b)
@@ -87,25 +101,32 @@ def pr_loss(outputs: dict, gt, planes, *, num_planes: int, ce_weight: float = 0.
     _check_same("logits", logits, (b, h, w, num_planes))
     _check_same("refined_logits", refined, (b, h, w, num_planes))
     depth = jnp.asarray(outputs["depth"])
-    if residual_from_depth == "reachable":
+    r_target = None
+    if residual_from_depth == "reachable" or residual_target == "readout":
         for k in ("plane_depth", "d_step"):
             _check_same(k, outputs[k], (b, h, w, 1))
-        e = jnp.asarray(outputs["plane_depth"], jnp.float32)
-        step = jnp.asarray(outputs["d_step"], jnp.float32)
-        r = jnp.asarray(outputs["residual"], jnp.float32)
-        reachable = jax.lax.stop_gradient(jnp.abs(gt - e) < 0.5 * step)
-        depth = depth_lib.read_out(e, jnp.where(reachable, r, jax.lax.stop_gradient(r)), step,
-                                   jnp.asarray(planes, jnp.float32))
+        e = jax.lax.stop_gradient(jnp.asarray(outputs["plane_depth"], jnp.float32))
+        step = jax.lax.stop_gradient(jnp.asarray(outputs["d_step"], jnp.float32))
+        if residual_target == "readout":
+            r_target = jnp.clip((gt - e) / step, -_TARGET_BOUND, _TARGET_BOUND)
+        if residual_from_depth == "reachable":
+            r = jnp.asarray(outputs["residual"], jnp.float32)
+            reachable = jnp.abs(gt - e) < 0.5 * step
+            depth = depth_lib.read_out(jnp.asarray(outputs["plane_depth"], jnp.float32),
+                                       jnp.where(reachable, r, jax.lax.stop_gradient(r)), step,
+                                       jnp.asarray(planes, jnp.float32))
     return _pr_loss(depth, jnp.asarray(logits), jnp.asarray(refined),
                     jnp.asarray(outputs["residual"]), gt, jnp.asarray(planes, jnp.float32),
-                    jnp.asarray(ce_weight, jnp.float32), int(num_planes), bool(use_confidence))
+                    jnp.asarray(ce_weight, jnp.float32), r_target, int(num_planes), bool(use_confidence))
 
 
-@functools.partial(jax.jit, static_argnums=(7, 8))
-def _pr_loss(depth, logits, refined, r_pred, gt, planes, ce_weight, num_planes, use_confidence):
+@functools.partial(jax.jit, static_argnums=(8, 9))
+def _pr_loss(depth, logits, refined, r_pred, gt, planes, ce_weight, r_target, num_planes, use_confidence):
     valid = (gt > 0).astype(jnp.float32)
     denom = jnp.maximum(jnp.sum(valid), 1.0)
     p_gt, r_gt = pr._encode(gt, planes)
+    if r_target is not None:
+        r_gt = r_target
     depth = depth.astype(jnp.float32)
     r_pred = r_pred.astype(jnp.float32)
 

@@ -54,6 +54,7 @@ OUTPUT_KEYS = ("depth", "logits", "refined_logits", "probabilities", "confidence
 STRIDE = 32                                   # total down-sampling of the encoder
 DECODER_WIDTHS = (256, 128, 64, 64, 64)       # 1/16, 1/8, 1/4, 1/2, 1
 
+PRIOR_LOGIT_SCALE = 6.0       # prior_skip: initial weight of the prior's plane in the logits (softmax ~0.98)
 DEFAULT_CONV_IMPL = "fast"     # default of PRNet/RegressionNet and of configs without model.conv_impl (bench/RESULTS.md)
 
 _DTYPES = {"float32": jnp.float32, "bfloat16": jnp.bfloat16, "float16": jnp.float16}
@@ -81,10 +82,11 @@ def _pad(x, ph: int, pw: int, mode: str):
     return jnp.pad(x, ((0, 0), (0, ph), (0, pw), (0, 0)), mode=mode)
 
 
-def _conv(features: int, dtype, name: str, kernel: int = 3, use_bias: bool = True):
+def _conv(features: int, dtype, name: str, kernel: int = 3, use_bias: bool = True, zero_init: bool = False):
     p = kernel // 2
     return nn.Conv(features, (kernel, kernel), padding=((p, p), (p, p)), use_bias=use_bias, dtype=dtype,
-                   param_dtype=jnp.float32, kernel_init=conv_init, name=name)
+                   param_dtype=jnp.float32, kernel_init=nn.initializers.zeros if zero_init else conv_init,
+                   name=name)
 
 
 def prepare_inputs(rgb, sparse, planes):
@@ -140,6 +142,8 @@ class PRNet(nn.Module):
     dtype: Any = jnp.float32
     conv_impl: str = DEFAULT_CONV_IMPL  # strided convs: "xla" (nn.Conv) | "fast" (prjax.conv), see layers.py
     prior: str = "none"                 # "none" (the paper) | "pyramid" (prjax/prior.py)
+    prior_skip: bool = False            # heads start from the prior: (filtered) logits + a * onehot(prior plane),
+                                        # residual tanh(x + atanh(2 r_prior)) / 2, zero-initialised heads
 
     @nn.compact
     def __call__(self, rgb, sparse, planes, train: bool):
@@ -153,16 +157,18 @@ class PRNet(nn.Module):
             ConvBNReLU(8, dtype=self.dtype, name="residual_in")(res_p, train),
         ]
         if self.prior == "pyramid":
+            prior_x = prior_inputs(sparse, planes)
             feats.append(ConvBNReLU(8, dtype=self.dtype, name="prior_in")(
-                _pad(prior_inputs(sparse, planes), _pad_amount(h), _pad_amount(w), "constant"), train))
+                _pad(prior_x, _pad_amount(h), _pad_amount(w), "constant"), train))
         x = jnp.concatenate(feats, axis=-1)
         f0, f1, f2, f3, f4 = ResNet18Encoder(dtype=self.dtype, conv_impl=self.conv_impl, name="encoder")(x, train)
 
         raw_p, feat_p = Decoder(dtype=self.dtype, name="decoder_p")(f4, (f3, f2, f1, f0, None), train)
         _, feat_r = Decoder(dtype=self.dtype, name="decoder_r")(f4, tuple(raw_p), train)
 
-        logits = _conv(self.num_planes, self.dtype, "head_p")(feat_p).astype(jnp.float32)[:, :h, :w]
-        r_pred = 0.5 * jnp.tanh(_conv(1, self.dtype, "head_r")(feat_r).astype(jnp.float32)[:, :h, :w])
+        skip = self.prior == "pyramid" and self.prior_skip
+        logits = _conv(self.num_planes, self.dtype, "head_p", zero_init=skip)(feat_p).astype(jnp.float32)[:, :h, :w]
+        r_x = _conv(1, self.dtype, "head_r", zero_init=skip)(feat_r).astype(jnp.float32)[:, :h, :w]
 
         if self.use_guided_filter:
             g = ConvBNReLU(32, dtype=self.dtype, name="guide_conv1")(rgb.astype(jnp.float32), train)
@@ -170,6 +176,12 @@ class PRNet(nn.Module):
             refined = gf_lib.guided_filter(guide, logits, self.gf_radius, self.gf_eps)
         else:
             refined = logits
+        if skip:    # the network starts as the prior and learns corrections (prjax's option)
+            scale = self.param("prior_logit_scale", nn.initializers.constant(PRIOR_LOGIT_SCALE), (1,), jnp.float32)
+            prior_logits = scale * prior_x[..., :self.num_planes]
+            logits, refined = logits + prior_logits, refined + prior_logits      # the filter refines the correction
+            r_x = r_x + jnp.arctanh(jnp.clip(2.0 * prior_x[..., self.num_planes:self.num_planes + 1], -0.95, 0.95))
+        r_pred = 0.5 * jnp.tanh(r_x)
 
         d = depth_lib.predict_depth(refined, r_pred, planes)
         return dict(d, logits=logits, refined_logits=refined, residual=r_pred)
@@ -215,13 +227,15 @@ def parse_dtype(name) -> Any:
 def _prnet(model_config, dtype, conv_impl) -> nn.Module:
     return PRNet(num_planes=int(model_config.num_planes), use_guided_filter=bool(model_config.guided_filter),
                  gf_radius=int(model_config.gf_radius), gf_eps=float(model_config.gf_eps), dtype=dtype,
-                 conv_impl=conv_impl, prior=str(model_config.get("prior", "none")))
+                 conv_impl=conv_impl, prior=str(model_config.get("prior", "none")),
+                 prior_skip=bool(model_config.get("prior_skip", False)))
 
 
 def _prnet_loss(outputs, gt, planes, loss_config, model_config):
     return losses.pr_loss(outputs, gt, planes, num_planes=int(model_config.num_planes),
                           ce_weight=float(loss_config.ce_weight), use_confidence=bool(loss_config.use_confidence),
-                          residual_from_depth=str(loss_config.get("residual_from_depth", "all")))
+                          residual_from_depth=str(loss_config.get("residual_from_depth", "all")),
+                          residual_target=str(loss_config.get("residual_target", "nearest_plane")))
 
 
 def _regression(model_config, dtype, conv_impl) -> nn.Module:

@@ -14,7 +14,7 @@ at trace time (static shapes) and raises ``ValueError``. Value checks (planes
 strictly increasing, no NaN in the inputs) need concrete values, so they run
 only when the argument is a concrete array (eager calls); under ``jit``/``vmap``
 the arguments are tracers and these value checks are skipped -- the compiled
-core trusts its inputs (DESIGN.md, "Errors at the edges"). Each public
+core trusts its inputs (docs/design.md, "Conventions"). Each public
 function validates in Python, then calls a ``jax.jit``-compiled core (inlined
 when called from inside another jit), so eager calls compile once per shape.
 """

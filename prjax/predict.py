@@ -23,6 +23,13 @@ Outputs in ``--out``, per frame (named by the RGB file's stem):
                        of the learning-free baselines (linear interpolation, classical fill,
                        nearest neighbour, mean sparse depth) on the same frame.
 
+``--min_confidence C`` (PR-Net only, 0 <= C <= 1): pixels whose confidence (PR-Net's maximum
+softmax probability over the depth planes, eq. 7) is below C are left invalid (0) in the 16-bit
+PNG; the ``.npy`` stays dense. ``predictions.json`` records ``min_confidence`` and, per frame,
+``kept_fraction`` (the fraction of the frame's pixels kept in the PNG) and, with ``--gt``,
+``kept_rmse`` / ``kept_mae`` over the kept pixels with ground truth. How well the confidence
+ranks the errors is measured by :mod:`prjax.robustness` (sparsification curves, AUSE).
+
 ``--kitti_submission`` writes only what the KITTI depth-completion benchmark expects: one
 16-bit PNG per input, named like the **sparse** input file (``velodyne_raw``), directly
 in ``--out`` (zip the folder's contents to submit).
@@ -49,7 +56,7 @@ from prjax.errors import DataError, OutputError, UsageError
 from prjax.model import inference_fn
 from prjax.paths import absolute
 
-__all__ = ["match_frames", "predict_frames"]
+__all__ = ["check_min_confidence", "match_frames", "predict_frames"]
 
 DEPTH_EXTS = (".png", ".npy")
 _WARM: dict[int, set] = {}   # frame sizes each cached inference function has been compiled for
@@ -128,14 +135,32 @@ def load_user_frame(rgb_path, sparse_path, gt_path=None, depth_scale: float = 25
     return s
 
 
+def check_min_confidence(min_confidence, ck=None) -> float | None:
+    """``min_confidence`` as a float in [0, 1] (None = off); a PR-Net ``ck`` is required when it is set."""
+    if min_confidence is None:
+        return None
+    c = float(min_confidence)
+    if not 0.0 <= c <= 1.0:        # also rejects NaN
+        raise UsageError(f"--min_confidence must be in [0, 1] (a max softmax probability), got {min_confidence}")
+    if ck is not None and ck.name != "prnet":
+        raise UsageError(f"--min_confidence needs PR-Net's per-pixel confidence, but {ck.path} holds a "
+                         f"{ck.name!r} network, which has none")
+    return c
+
+
 def predict_frames(ck, frames, out_dir, *, depth_scale: float = 256.0, kitti_submission: bool = False,
-                   panels: bool = True, verbose: bool = True) -> list[dict]:
+                   panels: bool = True, min_confidence: float | None = None, verbose: bool = True) -> list[dict]:
     """Run the network of ``ck`` (a :class:`prjax.checkpoint.Checkpoint`) on path triples, write the outputs.
 
     Every frame is read and checked before the first prediction, so a bad frame stops the
     run before anything is written. Returns one record per frame (also in predictions.json).
+    ``min_confidence``: see the module docstring (PR-Net only; a UsageError otherwise).
     """
     say = print if verbose else (lambda *a, **k: None)
+    min_confidence = check_min_confidence(min_confidence, ck)
+    if min_confidence is not None and kitti_submission:
+        raise UsageError("--min_confidence leaves pixels empty, but the KITTI benchmark expects a dense depth map "
+                         "for every pixel: drop one of --min_confidence and --kitti_submission")
     out = absolute(out_dir)
     samples = [load_user_frame(r, s, g, depth_scale) for r, s, g in frames]
     names = [(s_path.stem if kitti_submission else r.stem) for (r, s_path, _), _s in zip(frames, samples)]
@@ -174,7 +199,12 @@ def predict_frames(ck, frames, out_dir, *, depth_scale: float = 256.0, kitti_sub
                 say(f"warning: {name}: {nonpos} pixel(s) have predicted depth <= 0 (down to {depth.min():.2f} m: "
                     "the network reads out below its nearest plane - is the input far outside its training range?); "
                     "they are 0 (= invalid) in the 16-bit PNG")
-            viz.save_depth_png16(out / f"{name}.png", depth)
+            png_depth = depth
+            if min_confidence is not None:
+                keep = np.asarray(res["confidence"][0, ..., 0]) >= min_confidence
+                png_depth = np.where(keep, depth, np.float32(0))
+                rec["kept_fraction"] = float(keep.mean())
+            viz.save_depth_png16(out / f"{name}.png", png_depth)
             if not kitti_submission:
                 np.save(out / f"{name}.npy", depth)
                 gt = s["gt"][..., 0] if gt_path is not None else None
@@ -182,6 +212,8 @@ def predict_frames(ck, frames, out_dir, *, depth_scale: float = 256.0, kitti_sub
                     rec.update(_errors(depth, gt))
                     if "rmse" in rec:
                         rec["baselines"] = {k: _errors(fill(s["sparse"])[..., 0], gt) for k, fill in bl.BASELINES.items()}
+                    if min_confidence is not None:
+                        rec.update({f"kept_{k}": v for k, v in _errors(depth, np.where(keep, gt, 0)).items()})
                     rec["gt"] = str(gt_path)
                 if panels:
                     panel = viz.prediction_panel(
@@ -192,13 +224,16 @@ def predict_frames(ck, frames, out_dir, *, depth_scale: float = 256.0, kitti_sub
                     viz.save_png(out / f"{name}_panel.png", panel)
             records.append(rec)
             msg = f"{name}: {shape[1]}x{shape[0]}, {rec['sparse_points']} sparse points, {dt * 1e3:.0f} ms"
+            if "kept_fraction" in rec:
+                msg += f", {100 * rec['kept_fraction']:.1f} % of the pixels kept (confidence >= {min_confidence:g})"
             if "rmse" in rec:
                 msg += (f", RMSE {rec['rmse']:.3f} m, MAE {rec['mae']:.3f} m (linear interpolation: RMSE "
                         f"{rec['baselines']['linear']['rmse']:.3f} m)")
             say(msg)
         if not kitti_submission:
             (out / "predictions.json").write_text(json.dumps(
-                {"checkpoint": str(ck.path), "step": ck.step, "depth_png_scale": 256.0, "frames": records}, indent=2))
+                {"checkpoint": str(ck.path), "step": ck.step, "depth_png_scale": 256.0,
+                 "min_confidence": min_confidence, "frames": records}, indent=2))
     except OSError as e:
         raise OutputError(f"cannot write the predictions in {out}: {e}") from e
     say(f"wrote {len(records)} frame(s) to {out}")

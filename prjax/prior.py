@@ -63,7 +63,7 @@ def pyramid_fill(sparse):
         v.append(_sum2x2(v[-1]))
         w.append(_sum2x2(w[-1]))
     est = v[-1] / jnp.maximum(w[-1], 1e-12)
-    support = jnp.where(w[-1] > 0, float(len(v) - 1), float(len(v)))
+    support = jnp.where(w[-1] > 0, float(len(v) - 1), SUPPORT_SCALE)     # no point at all: support 1
     for level in range(len(v) - 2, -1, -1):
         shape = v[level].shape[1:3]
         a = jnp.minimum(w[level], 1.0)

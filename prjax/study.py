@@ -175,19 +175,11 @@ def load_study_config():
 
 
 def apply_quick(config, settings):
-    """CI-size budget: tiny images, a few steps, 1 seed, 4 held-out images."""
-    config.data.height = 32
-    config.data.width = 48
-    config.data.num_sparse = 40
-    config.batch_size = 2
-    config.num_epochs = 1
-    config.data.train_size = 6          # 3 steps (one epoch: one checkpoint save)
-    config.data.val_size = 2
-    config.eval_every_epochs = config.num_epochs
-    config.log_every_steps = 1
-    settings.seeds = (0,)
-    settings.eval_images = 4
-    settings.eval_batch = 2
+    """CI-size budget: tiny images, a few steps (3: one epoch, one checkpoint save), 1 seed, 4 held-out images."""
+    config.update_from_flattened_dict({
+        "data.height": 32, "data.width": 48, "data.num_sparse": 40, "batch_size": 2, "num_epochs": 1,
+        "data.train_size": 6, "data.val_size": 2, "eval_every_epochs": 1, "log_every_steps": 1})
+    settings.update_from_flattened_dict({"seeds": (0,), "eval_images": 4, "eval_batch": 2})
     return config, settings
 
 
@@ -196,12 +188,7 @@ def variant_config(base, variant: Variant, seed: int):
     if not variant.trained:
         raise ValueError(f"variant {variant.key!r} is not trained")
     c = copy.deepcopy(base)
-    for field, value in variant.overrides:
-        node = c
-        parts = field.split(".")
-        for p in parts[:-1]:
-            node = node[p]
-        node[parts[-1]] = value
+    c.update_from_flattened_dict(dict(variant.overrides))
     c.seed = int(seed)
     return c
 

@@ -18,7 +18,10 @@ import pathlib
 from typing import Iterable, Mapping, Sequence
 
 import cv2
+import matplotlib
 import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
 
 __all__ = [
     "colorize_confidence",
@@ -40,8 +43,6 @@ PNG16_SCALE = 256.0
 # ----------------------------------------------------------------------------- helpers
 def _lut(cmap: str, n: int = 256) -> np.ndarray:
     """(n, 3) uint8 RGB look-up table of a matplotlib colour map (``"name_r"`` reverses)."""
-    import matplotlib
-
     try:
         cm = matplotlib.colormaps[cmap]
     except KeyError as e:
@@ -151,8 +152,6 @@ def colorize_planes(plane_index, num_planes: int, cmap: str = "jet", reverse: bo
         raise ValueError(f"plane_index must be numeric, got dtype {p.dtype}")
     p = np.where(np.isfinite(p), p, -1).astype(np.int64)
     valid = (p >= 0) & (p < num_planes)
-    import matplotlib
-
     try:
         cm = matplotlib.colormaps[cmap]
     except KeyError as e:
@@ -445,9 +444,6 @@ def plot_curves(
 
     Returns the path written. Raises ValueError when nothing can be plotted.
     """
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
     records = _load_records(jsonl_path_or_records)
     wanted = None if keys is None else set(keys)
 

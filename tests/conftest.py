@@ -6,6 +6,7 @@ import jax
 import pytest
 
 import prjax
+from prjax.config import load_config_file
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 prjax.enable_compilation_cache()  # $PRJAX_JAX_CACHE or <repo>/.jax_cache
@@ -26,24 +27,20 @@ def realdata():
 TINY = 64  # frame size of the tiny trained checkpoint shared by the evaluate/predict/export tests
 
 
+def config_with(base, fields: dict):
+    """``configs/<base>.py`` (or the ConfigDict ``base``) with the dotted ``fields`` set
+    (``ConfigDict.update_from_flattened_dict``): every test config shrinks a shipped one this way."""
+    c = load_config_file(base) if isinstance(base, str) else base
+    c.update_from_flattened_dict(dict(fields))
+    return c
+
+
 def tiny_config():
     """configs/synthetic_tiny.py at 64x64: 4 training frames, batch 2, 2 steps; 4 validation frames."""
-    from prjax.config import load_config_file
-
-    c = load_config_file("synthetic_tiny")
-    c.data.height = c.data.width = TINY
-    c.data.num_sparse = 60
-    c.data.train_size = 4
-    c.data.val_size = 4
-    c.batch_size = 2
-    c.num_epochs = 1
-    c.max_steps = 2
-    c.log_every_steps = 1
-    c.checkpoint_every_steps = 0
-    c.eval_every_epochs = 1
-    c.num_val_pictures = 1
-    c.progress_bar = False
-    return c
+    return config_with("synthetic_tiny", {
+        "data.height": TINY, "data.width": TINY, "data.num_sparse": 60, "data.train_size": 4, "data.val_size": 4,
+        "batch_size": 2, "num_epochs": 1, "max_steps": 2, "log_every_steps": 1, "checkpoint_every_steps": 0,
+        "eval_every_epochs": 1, "num_val_pictures": 1, "progress_bar": False})
 
 
 @pytest.fixture(scope="session")

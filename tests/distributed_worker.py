@@ -40,30 +40,19 @@ import numpy as np  # noqa: E402
 
 from prjax import train  # noqa: E402
 from prjax.config import base_config  # noqa: E402
+from conftest import config_with  # noqa: E402
 from small_net import use_small_model  # noqa: E402
 
 
 def tiny_config(max_steps: int, parallel: str):
-    c = base_config()
-    c.data.dataset, c.data.scene = "synthetic", "indoor"
-    c.data.height = c.data.width = 32
-    c.data.num_sparse = 40
-    c.data.train_size = 16            # 4 steps per epoch at global batch 4
-    c.data.val_size = 4
-    c.data.prefetch = 1
-    c.batch_size = 4                  # global: 2 rows per process with 2 processes
-    c.num_epochs = 2
-    c.max_steps = max_steps
-    c.parallel = parallel
-    c.log_every_steps = 1
-    c.checkpoint_every_steps = 2
-    c.keep_checkpoints = 3
-    c.eval_every_epochs = 1
-    c.num_val_pictures = 1
-    c.progress_bar = False
-    return c
-
-
+    return config_with(base_config(), {
+        "data.dataset": "synthetic", "data.scene": "indoor", "data.height": 32, "data.width": 32,
+        "data.num_sparse": 40, "data.train_size": 16,          # 4 steps per epoch at global batch 4
+        "data.val_size": 4, "data.prefetch": 1,
+        "batch_size": 4,                                       # global: 2 rows per process with 2 processes
+        "num_epochs": 2, "max_steps": max_steps, "parallel": parallel, "log_every_steps": 1,
+        "checkpoint_every_steps": 2, "keep_checkpoints": 3, "eval_every_epochs": 1, "num_val_pictures": 1,
+        "progress_bar": False})
 
 
 class ConcatShards:

@@ -125,3 +125,41 @@ def test_bad_arguments():
         SyntheticDataset(sparse="given")
     with pytest.raises(IndexError):
         SyntheticDataset(size=2).get(2)
+
+
+# ------------------------------------------------------------------ options that make frames more like real ones
+REAL = dict(density_range=(0.002, 0.05), patterns=("uniform", "scanlines", "keypoints"), sensor=True,
+            appearance=True, clutter=True)
+
+
+def test_realism_options_train_and_val():
+    tr = SyntheticDataset("indoor", 12, 96, 128, seed=0, num_sparse=89, **REAL)
+    counts = []
+    for i in range(12):
+        s = tr.get(i)
+        _check_sample(s, 96, 128)
+        n = int((s["sparse"] > 0).sum())
+        counts.append(n)
+        assert n <= 0.05 * 96 * 128 + 1
+        assert 0.3 < float((s["gt"] > 0).mean()) < 1.0       # sensor holes, but mostly valid
+    assert len(set(counts)) > 6 and min(counts) >= 8, counts  # a density per frame
+    assert tr.get(3, epoch=0)["rgb"].tobytes() != tr.get(3, epoch=1)["rgb"].tobytes()   # camera effects vary
+    np.testing.assert_array_equal(tr.get(3, epoch=1)["gt"], tr.get(3, epoch=1)["gt"])     # deterministic
+    va = SyntheticDataset("indoor", 4, 96, 128, seed=0, split="val", num_sparse=89, **REAL)
+    for i in range(4):
+        s = va.get(i)
+        assert int((s["sparse"] > 0).sum()) == 89                   # validation: num_sparse uniform points
+        np.testing.assert_array_equal(s["gt"], va.get(i, epoch=5)["gt"])
+    with pytest.raises(ValueError, match="patterns"):
+        SyntheticDataset(patterns=("spiral",))
+    with pytest.raises(ValueError, match="density_range"):
+        SyntheticDataset(density_range=(0.0, 0.1))
+
+
+def test_clutter_rooms_are_deeper_and_fuller():
+    def stats(clutter):
+        ds = SyntheticDataset("indoor", 24, 48, 64, seed=1, split="val", clutter=clutter)
+        far = [float(ds.get(i)["gt"].max()) for i in range(24)]
+        return np.percentile(far, 90), np.percentile(far, 10)
+    (hi_c, lo_c), (hi_b, lo_b) = stats(True), stats(False)
+    assert hi_c > hi_b and lo_c < lo_b + 0.5, (hi_c, hi_b, lo_c, lo_b)

@@ -17,6 +17,7 @@ import pytest
 
 import jax
 
+from conftest import config_with
 from prjax import checkpoint as ckpt_lib
 from prjax import train as train_lib
 from prjax.config import base_config, load_config_file, validate_config
@@ -24,32 +25,13 @@ from prjax.config import base_config, load_config_file, validate_config
 REPO = pathlib.Path(__file__).resolve().parents[1]
 
 
-
-
 def small_config(**overrides):
     """synthetic_tiny shrunk for tests: 32x48 frames, 8 steps/epoch, 8 epochs = 64 steps."""
-    c = load_config_file("synthetic_tiny")
-    c.data.height, c.data.width = 32, 48
-    c.data.num_sparse = 40
-    c.data.train_size = 32
-    c.data.val_size = 8
-    c.batch_size = 4
-    c.num_epochs = 8
-    c.optim.decay_every_epochs = 4
-    c.log_every_steps = 1
-    c.checkpoint_every_steps = 4
-    c.keep_checkpoints = 3
-    c.eval_every_epochs = 4
-    c.num_val_pictures = 2
-    c.progress_bar = False
-    c.data.prefetch = 2
-    for k, v in overrides.items():
-        node = c
-        *path, last = k.split(".")
-        for p in path:
-            node = node[p]
-        node[last] = v
-    return c
+    return config_with("synthetic_tiny", {
+        "data.height": 32, "data.width": 48, "data.num_sparse": 40, "data.train_size": 32, "data.val_size": 8,
+        "batch_size": 4, "num_epochs": 8, "optim.decay_every_epochs": 4, "log_every_steps": 1,
+        "checkpoint_every_steps": 4, "keep_checkpoints": 3, "eval_every_epochs": 4, "num_val_pictures": 2,
+        "progress_bar": False, "data.prefetch": 2, **overrides})
 
 
 def losses_by_step(workdir) -> dict:

@@ -73,7 +73,11 @@ def _synthetic(c, split: str, seed: int):
         sparse = "lidar" if c.scene == "outdoor" else "uniform"
     size = int(c.train_size) if split == "train" else int(c.val_size)
     return SyntheticDataset(scene=c.scene, size=size, height=int(c.height), width=int(c.width), seed=seed,
-                            split=split, sparse=sparse, num_sparse=int(c.num_sparse))
+                            split=split, sparse=sparse, num_sparse=int(c.num_sparse),
+                            density_range=tuple(c.get("sparse_density_range", (0.0, 0.0))),
+                            patterns=tuple(c.get("sparse_patterns", ("uniform",))),
+                            sensor=bool(c.get("sensor_effects", False)),
+                            appearance=bool(c.get("appearance_aug", False)), clutter=bool(c.get("clutter", False)))
 
 
 def _nyu(c, split: str, seed: int):

@@ -6,14 +6,21 @@ sparse-to-dense / NLSPN / PR-Net).  ``lidar_sparse`` simulates a spinning
 keeps, for every (beam, azimuth step) cell, the nearest ground-truth point whose
 ray from the LiDAR origin falls on that beam: curved scan lines like KITTI's
 ``velodyne_raw`` (4-5 % valid pixels at 1216x352 with the defaults).
+``scanline_sparse`` keeps about N valid pixels on evenly spaced image rows (a
+line scanner seen from the camera), ``keypoint_sparse`` about N valid pixels at
+strong image corners (``cv2.goodFeaturesToTrack``: the points an SfM / visual
+odometry front end would triangulate, clustered on texture). :data:`PATTERNS`
+names the patterns a training config can mix (``config.data.sparse_patterns``).
 
 Evaluation draws use ``eval_rng(index, seed)`` so that every evaluation (and
 every dataset instance) sees the same sparse input for a given frame.
 """
 from __future__ import annotations
 
+import cv2
 import numpy as np
 
+PATTERNS = ("uniform", "scanlines", "keypoints")
 _EVAL_TAG = 0x5EA1  # separates evaluation streams from the training streams
 
 
@@ -115,4 +122,50 @@ def lidar_sparse(gt: np.ndarray, K: np.ndarray, rng: np.random.Generator, *, bea
     first[1:] = cell_s[1:] != cell_s[:-1]
     keep = idx[srt[first]]
     out[keep] = d.reshape(-1)[keep]
+    return out.reshape(shape)
+
+
+def scanline_sparse(gt: np.ndarray, num: int, rng: np.random.Generator, rows: int | None = None) -> np.ndarray:
+    """About ``num`` valid pixels of ``gt`` on ``rows`` evenly spaced image rows (random offset; default
+    ``rows`` ~ sqrt(num * H / W) so that the spacing along and across the rows is similar), each row
+    sampled at an even horizontal step with a random phase. Same shape as ``gt``, 0 elsewhere."""
+    shape = gt.shape
+    d = gt.reshape(shape[0], shape[1])
+    h, w = d.shape
+    out = np.zeros_like(d, dtype=np.float32)
+    if num <= 0:
+        return out.reshape(shape)
+    rows = int(np.clip(rows or round(np.sqrt(num * h / w)), 1, h))
+    gap = h / rows
+    ys = np.minimum(h - 1, (rng.uniform(0, gap) + gap * np.arange(rows)).astype(np.int64))
+    valid_frac = max(float((d[ys] > 0).mean()), 1e-6)
+    step = max(1.0, w * rows * valid_frac / num)
+    for y in ys:
+        xs = (rng.uniform(0, step) + step * np.arange(int(np.ceil(w / step)))).astype(np.int64)
+        xs = xs[xs < w]
+        out[y, xs] = d[y, xs]
+    return out.reshape(shape)
+
+
+def keypoint_sparse(gt: np.ndarray, rgb: np.ndarray, num: int, rng: np.random.Generator) -> np.ndarray:
+    """Up to ``num`` valid pixels of ``gt`` at the strongest corners of ``rgb`` (Shi-Tomasi,
+    ``cv2.goodFeaturesToTrack``, min distance 2 px); if the image has fewer corners with valid depth,
+    uniform valid pixels make up the rest, so the count matches :func:`uniform_sparse`."""
+    shape = gt.shape
+    d = gt.reshape(shape[0], shape[1])
+    grey = cv2.cvtColor(np.clip(np.asarray(rgb, np.float32), 0, 1), cv2.COLOR_RGB2GRAY)
+    out = np.zeros_like(d, dtype=np.float32)
+    if num <= 0:
+        return out.reshape(shape)
+    corners = cv2.goodFeaturesToTrack(grey, maxCorners=int(2 * num), qualityLevel=0.001, minDistance=2)
+    if corners is not None:
+        xy = np.round(corners.reshape(-1, 2)).astype(np.int64)
+        x, y = np.clip(xy[:, 0], 0, d.shape[1] - 1), np.clip(xy[:, 1], 0, d.shape[0] - 1)
+        ok = d[y, x] > 0
+        x, y = x[ok][:num], y[ok][:num]
+        out[y, x] = d[y, x]
+    missing = int(num) - int((out > 0).sum())
+    if missing > 0:
+        rest = np.where(out > 0, 0, d).astype(np.float32)
+        out += uniform_sparse(rest, missing, rng)
     return out.reshape(shape)

@@ -28,8 +28,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from prjax.data import sensor as sensor_lib
 from prjax.data.io import make_sample
-from prjax.data.sparse import eval_rng, lidar_sparse, uniform_sparse
+from prjax.data.sparse import PATTERNS, eval_rng, keypoint_sparse, lidar_sparse, scanline_sparse, uniform_sparse
 
 # NYU Depth V2 Kinect colour camera at 640x480 (MANIFEST / NYU toolbox).
 NYU_K = np.array([[518.8579, 0.0, 325.5824], [0.0, 519.4696, 253.7362], [0.0, 0.0, 1.0]], np.float32)
@@ -341,10 +342,11 @@ def _camera(rng, pos, yaw, pitch, roll):
     return np.asarray(pos, np.float32), (_rot_y(yaw) @ P @ Rz @ F).astype(np.float32)
 
 
-def _indoor_scene(rng, noise_grid):
-    W = rng.uniform(3.0, 6.0)
-    L = rng.uniform(3.5, 7.5)
-    Ht = rng.uniform(2.4, 3.0)
+def _indoor_scene(rng, noise_grid, clutter: bool = False):
+    if clutter:   # 2-10 m deep rooms, more objects, furniture against the walls, more varied light
+        W, L, Ht = rng.uniform(2.5, 7.0), rng.uniform(2.0, 10.0), rng.uniform(2.3, 3.3)
+    else:
+        W, L, Ht = rng.uniform(3.0, 6.0), rng.uniform(3.5, 7.5), rng.uniform(2.4, 3.0)
     lo, hi = np.array([-W / 2, 0.0, 0.0]), np.array([W / 2, Ht, L])
     wall = _random_material(rng, noise_grid, p=(0.45, 0.1, 0.2, 0.25), freq=(0.5, 3.0))
     mats = []
@@ -357,16 +359,18 @@ def _indoor_scene(rng, noise_grid):
             mats.append(wall if rng.random() < 0.6 else
                         _random_material(rng, noise_grid, p=(0.5, 0.1, 0.2, 0.2), freq=(0.5, 3.0)))
     room = Room(lo, hi, mats)
-    cam = np.array([rng.uniform(-W / 4, W / 4), rng.uniform(1.0, 1.7), rng.uniform(0.2, 0.8)])
+    cam = np.array([rng.uniform(-W / 4, W / 4), rng.uniform(1.0, 1.7), rng.uniform(0.2, min(0.8, L / 4))])
     yaw = rng.uniform(-0.6, 0.6)
-    pitch = rng.uniform(-0.3, 0.05)
+    pitch = rng.uniform(-0.5, 0.15) if clutter else rng.uniform(-0.3, 0.05)
     roll = rng.uniform(-0.05, 0.05)
     prims = [room]
-    n_obj = int(rng.integers(3, 9))
+    if clutter:
+        prims += _wall_furniture(rng, noise_grid, lo, hi, Ht)
+    n_obj = int(rng.integers(5, 15)) if clutter else int(rng.integers(3, 9))
     for _ in range(n_obj):
         # place in front of the camera: distance, bearing within the field of view
         for _try in range(10):
-            dist = rng.uniform(1.3, 6.5)
+            dist = rng.uniform(0.8, max(1.5, L - cam[2])) if clutter else rng.uniform(1.3, 6.5)
             bear = yaw + rng.uniform(-0.55, 0.55)
             x = cam[0] + dist * np.sin(bear)
             z = cam[2] + dist * np.cos(bear)
@@ -401,10 +405,28 @@ def _indoor_scene(rng, noise_grid):
             if rng.random() < 0.5:  # something on the table
                 r = rng.uniform(0.06, 0.15)
                 prims.append(Sphere([x, top_h + r, z], r, _random_material(rng, noise_grid)))
-    light = np.array([rng.uniform(-W / 3, W / 3), Ht - 0.2, rng.uniform(1.0, L - 0.5)])
+    light = np.array([rng.uniform(-W / 3, W / 3), Ht - 0.2, rng.uniform(min(1.0, L / 2), max(1.0, L - 0.5))])
     origin, R = _camera(rng, cam, yaw, pitch, roll)
-    return dict(prims=prims, origin=origin, R=R, light=light, sun=None, ambient=rng.uniform(0.25, 0.4),
-                sky=False, fog=0.0)
+    ambient = rng.uniform(0.12, 0.5) if clutter else rng.uniform(0.25, 0.4)
+    return dict(prims=prims, origin=origin, R=R, light=light, sun=None, ambient=ambient, sky=False, fog=0.0)
+
+
+def _wall_furniture(rng, noise_grid, lo, hi, room_height) -> list:
+    """1-4 cabinets, shelves and doors flush with the side and back walls of the room."""
+    out = []
+    for _ in range(int(rng.integers(1, 5))):
+        mat = _random_material(rng, noise_grid)
+        width, height = rng.uniform(0.4, 2.0), rng.uniform(0.4, min(2.3, room_height - 0.05))
+        depth = rng.uniform(0.05, 0.6)
+        wall = rng.integers(0, 3)          # 0 left, 1 right, 2 back
+        if wall == 2:
+            x = rng.uniform(lo[0] + width / 2, max(lo[0] + width / 2, hi[0] - width / 2))
+            out.append(Box([x, height / 2, hi[2] - depth / 2], [width / 2, height / 2, depth / 2], 0.0, mat))
+        else:
+            z = rng.uniform(1.0, max(1.0, hi[2] - width / 2))
+            x = lo[0] + depth / 2 if wall == 0 else hi[0] - depth / 2
+            out.append(Box([x, height / 2, z], [depth / 2, height / 2, width / 2], 0.0, mat))
+    return out
 
 
 def _outdoor_scene(rng, noise_grid):
@@ -579,22 +601,23 @@ def render(scene: dict, K: np.ndarray, height: int, width: int, rng: np.random.G
     return np.clip(rgb, 0, 1).astype(np.float32), depth.astype(np.float32)
 
 
-def make_scene(scene: str, rng: np.random.Generator) -> dict:
+def make_scene(scene: str, rng: np.random.Generator, clutter: bool = False) -> dict:
     noise = rng.random((32, 32)).astype(np.float32)
     if scene == "indoor":
-        return _indoor_scene(rng, noise)
+        return _indoor_scene(rng, noise, clutter)
     if scene == "outdoor":
         return _outdoor_scene(rng, noise)
     raise ValueError(f"scene must be 'indoor' or 'outdoor', got {scene!r}")
 
 
-def render_frame(scene: str, height: int, width: int, seed: int, index: int, split: str = "train"):
+def render_frame(scene: str, height: int, width: int, seed: int, index: int, split: str = "train",
+                 clutter: bool = False):
     """(rgb, depth, K) of scene ``index`` of ``seed``: always the same image."""
     if split not in SPLITS:
         raise ValueError(f"split must be one of {sorted(SPLITS)}, got {split!r}")
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), SPLITS[split], int(index)]))
     K = synthetic_intrinsics(scene, height, width)
-    sc = make_scene(scene, rng)
+    sc = make_scene(scene, rng, clutter)
     rgb, depth = render(sc, K, height, width, rng)
     return rgb, depth, K
 
@@ -605,10 +628,25 @@ class SyntheticDataset:
     ``sparse`` = "uniform" (``num_sparse`` random valid pixels) or "lidar"
     (:func:`prjax.data.sparse.lidar_sparse`).  Train sparse draws change every
     epoch; val draws depend on the index (and seed) only.
+
+    Options that make the frames more like real ones (``pretrained/REPORT.md`` measures each):
+
+    * ``density_range=(lo, hi)`` (train only, ``hi > 0``): each frame gets
+      ``density * H * W`` points, ``density`` log-uniform in [lo, hi] (points per pixel),
+      instead of ``num_sparse``;
+    * ``patterns`` (train only): each frame draws its sparse pattern from these names of
+      :data:`prjax.data.sparse.PATTERNS` (uniform, scanlines, keypoints); validation is uniform;
+    * ``sensor``: the depth (ground truth, and the sparse points drawn from it) is that of a
+      structured-light sensor (:func:`prjax.data.sensor.structured_light`: noise, quantisation,
+      holes); train frames get a new sensor draw every epoch, val frames a fixed one;
+    * ``appearance`` (train only): camera effects on the RGB (:func:`prjax.data.sensor.photometric`);
+    * ``clutter``: indoor rooms 2-10 m deep with more objects and furniture against the walls.
     """
 
     def __init__(self, scene: str = "indoor", size: int = 2048, height: int = 228, width: int = 304,
-                 seed: int = 0, split: str = "train", sparse: str = "uniform", num_sparse: int = 500):
+                 seed: int = 0, split: str = "train", sparse: str = "uniform", num_sparse: int = 500,
+                 density_range=(0.0, 0.0), patterns=("uniform",), sensor: bool = False, appearance: bool = False,
+                 clutter: bool = False):
         if scene not in ("indoor", "outdoor"):
             raise ValueError(f"scene must be 'indoor' or 'outdoor', got {scene!r}")
         if split not in SPLITS:
@@ -617,8 +655,16 @@ class SyntheticDataset:
             raise ValueError(f"sparse must be 'uniform' or 'lidar' for synthetic data, got {sparse!r}")
         if size <= 0 or height <= 0 or width <= 0:
             raise ValueError(f"size, height and width must be positive, got {size}, {height}, {width}")
+        lo, hi = (float(x) for x in density_range)
+        if hi > 0 and not 0 < lo <= hi:
+            raise ValueError(f"density_range must be (lo, hi) with 0 < lo <= hi, got {tuple(density_range)}")
+        bad = [p for p in patterns if p not in PATTERNS]
+        if bad or not patterns:
+            raise ValueError(f"patterns must be a non-empty subset of {PATTERNS}, got {tuple(patterns)}")
         self.scene, self.size, self.height, self.width = scene, int(size), int(height), int(width)
         self.seed, self.split, self.sparse, self.num_sparse = int(seed), split, sparse, int(num_sparse)
+        self.density_range, self.patterns = (lo, hi), tuple(patterns)
+        self.sensor, self.appearance, self.clutter = bool(sensor), bool(appearance), bool(clutter)
         self.K = synthetic_intrinsics(scene, self.height, self.width)
 
     def __len__(self) -> int:
@@ -629,15 +675,34 @@ class SyntheticDataset:
             return np.random.default_rng(np.random.SeedSequence([self.seed, 2, int(index), int(epoch)]))
         return eval_rng(index, self.seed)
 
+    def _count(self, rng) -> int:
+        lo, hi = self.density_range
+        if self.split != "train" or hi <= 0:
+            return self.num_sparse
+        density = np.exp(rng.uniform(np.log(lo), np.log(hi)))
+        return max(8, int(round(density * self.height * self.width)))
+
     def get(self, index: int, epoch: int = 0) -> dict:
         if not 0 <= index < self.size:
             raise IndexError(f"index {index} out of range for {self.size} samples")
-        rgb, depth, K = render_frame(self.scene, self.height, self.width, self.seed, index, self.split)
+        rgb, depth, K = render_frame(self.scene, self.height, self.width, self.seed, index, self.split,
+                                     self.clutter)
         rng = self.sparse_rng(index, epoch)
+        if self.sensor:
+            depth = sensor_lib.structured_light(depth, rgb, rng, max_range=INDOOR_RANGE[1])
+        if self.appearance and self.split == "train":
+            rgb = sensor_lib.photometric(rgb, rng)
         if self.sparse == "lidar":
             sparse = lidar_sparse(depth, K, rng)
         else:
-            sparse = uniform_sparse(depth, self.num_sparse, rng)
+            num = self._count(rng)
+            pattern = self.patterns[int(rng.integers(len(self.patterns)))] if self.split == "train" else "uniform"
+            if pattern == "scanlines":
+                sparse = scanline_sparse(depth, num, rng)
+            elif pattern == "keypoints":
+                sparse = keypoint_sparse(depth, rgb, num, rng)
+            else:
+                sparse = uniform_sparse(depth, num, rng)
         return make_sample(rgb, sparse, depth, K, f"synthetic/{self.scene}/{self.split}/{self.seed}/{index}")
 
     def __getitem__(self, index: int) -> dict:

@@ -5,6 +5,7 @@
         --out pred/
     python -m prjax.predict --checkpoint runs/kitti --rgb test/image --sparse test/velodyne_raw \\
         --out submission/ --kitti_submission
+    python -m prjax.predict --checkpoint runs/nyu --rgb rgb/ --sparse sparse/ --out pred/ --min_confidence 0.5
 
 Inputs, outputs and formats: :mod:`prjax.predict`.
 """
@@ -14,7 +15,7 @@ import sys
 from typing import Sequence
 
 from prjax import cli
-from prjax.predict import match_frames, predict_frames
+from prjax.predict import check_min_confidence, match_frames, predict_frames
 
 
 def build_parser():
@@ -30,15 +31,19 @@ def build_parser():
     p.add_argument("--kitti_submission", action="store_true",
                    help="only 16-bit PNGs named like the sparse inputs (KITTI benchmark layout)")
     p.add_argument("--no_panels", action="store_true", help="skip the colourised panels")
+    p.add_argument("--min_confidence", type=float, default=None, metavar="C",
+                   help="PR-Net only: leave pixels with confidence (max softmax probability) < C invalid (0) in "
+                        "the 16-bit PNG (the .npy stays dense); predictions.json records the kept fraction")
     p.add_argument("--quiet", action="store_true")
     return p
 
 
 def _main(args, overrides) -> int:
+    check_min_confidence(args.min_confidence)        # the range before any file is read
     frames = match_frames(args.rgb, args.sparse, args.gt)
     ck = cli.load_network(args, overrides)
     predict_frames(ck, frames, args.out, depth_scale=args.depth_scale, kitti_submission=args.kitti_submission,
-                   panels=not args.no_panels, verbose=not args.quiet)
+                   panels=not args.no_panels, min_confidence=args.min_confidence, verbose=not args.quiet)
     return 0
 
 
