@@ -26,7 +26,7 @@ Protocols (one pure function each, so each can be tested on a hand-made case):
    scan's points into rings and :func:`reduce_beams` keeps every k-th ring (k = 2, 4, 8). The
    ring method, its approximations and what it measures on real KITTI scans are below.
 4. **Outliers and noise** (OMNI-DC's Robust-DC noisy inputs): :func:`add_outliers` replaces
-   1 / 5 / 10 % of the standard input points (the count rounded to the nearest integer) by
+   1 / 5 / 10 % of the standard input points (:func:`outlier_count`: rounded, halves up) by
    depths drawn uniformly in [min, max] of the frame's valid ground truth; :func:`add_depth_noise`
    multiplies each point by ``1 + sigma * n``, ``n ~ N(0, 1)``, sigma = 1 / 5 / 10 % (floored at
    1 % of the true depth, so that no point turns into "no measurement").
@@ -52,9 +52,10 @@ only its depth, so the laser (ring) of each point is recovered from geometry:
    HDL-64E sits about 8 cm above and 27 cm behind the colour camera, i.e. at camera coordinates
    ``offset = (0, -0.08, -0.27)`` (:data:`KITTI_LIDAR_OFFSET`), axes parallel to the camera's.
 2. Elevation of each point, seen from there: ``atan2(-y, hypot(x, z))``.
-3. That frame is only approximate: the rectified KITTI camera is rolled by ~0.6 deg and pitched
-   by ~0.3-0.6 deg against the LiDAR (``R0_rect`` and ``Tr_velo_to_cam``), and the lasers
-   effectively emit from ~0.2 m above the origin of KITTI's velodyne coordinates, so the
+3. That frame is only approximate: the rectified KITTI camera is rolled by 0.6-0.75 deg and
+   pitched by -0.3 to +0.6 deg against the LiDAR (``R0_rect`` and ``Tr_velo_to_cam`` of the three
+   frames below), and the rings are straightest when seen from 0.17-0.2 m above the origin of
+   KITTI's velodyne coordinates (measured below: the lasers do not sit at that origin), so the
    elevation of one ring drifts with azimuth (roll, pitch) and with 1 / range (height) by up to
    ~1 deg - more than the 0.33 deg between two rings of the HDL-64E's upper block. So
    :func:`align_lidar` first refines that frame by **maximising the sharpness of the elevation
@@ -71,14 +72,16 @@ only its depth, so the laser (ring) of each point is recovered from geometry:
 Measured on the three real KITTI scans of ``../shared/realdata/kitti/lidar_frames`` (HDL-64E
 scans projected into the left colour image; ``tests/test_robustness.py``): 46, 46 and 46
 rings; without step 3 the histogram is smeared and its peaks are not the rings. 46 of 64 is
-what the camera can see: the upper block (32 lasers, +2 to -8.3 deg) and ~14 of the lower block's
-32 lasers (to -24.9 deg, the rest hit the road below the image). The roll and pitch found by
+what the camera sees: 32 rings about 0.34 deg apart (the upper block, +1.8 to -8.9 deg here) and 14
+about 0.5 deg apart (-9.6 to -16.5 deg); the rest of the lower block (to about -25 deg) hits the
+road below the image. The roll and pitch found by
 step 3 agree with the frames' calibration files (``R0_rect`` and ``Tr_velo_to_cam``) within 0.05 deg
 (roll) and 0.15 deg (pitch), each ring holds about one point per image column, and keeping every
-second ring keeps 50-51 % of the points. Approximations: a single origin for all lasers (the
-HDL-64E's lasers sit at slightly different heights: points nearer than ~5 m can land in a
-neighbouring ring), rings closer than 1.5 pixel rows (low-resolution frames) are not separated,
-and the laser pattern of the real sensor (not 64 evenly spaced beams) is kept as it is.
+second ring keeps 50-51 % of the points. Approximations: one origin and one rigid frame for all
+lasers (their individual offsets are ignored; the elevation error they cause grows as 1 / range,
+so near points are the first to land in a neighbouring ring), rings closer than 1.5 pixel rows
+(low-resolution frames) are not separated, and "every k-th ring" thins the real sensor's
+uneven laser pattern, not 64 evenly spaced beams.
 
 **Sparsification and AUSE.** Over the valid pixels of a frame, with per-pixel error ``e =
 pred - gt``: remove the fraction ``f`` = 0, 0.01, ..., 0.99 of the pixels the network is least
@@ -95,8 +98,8 @@ fraction whose predicted plane is right, i.e. ``plane_index`` equals the plane o
 truth (:func:`prjax.pr.encode` of gt with the frame's planes); ECE = the pixel-weighted mean of
 |accuracy - mean confidence| over the bins.
 
-Bad input (no frame with ground truth, a regression checkpoint asked for calibration only,
-unknown settings) raises a :class:`~prjax.errors.PRJaxError`; the command line
+Bad input (no selected frame with ground truth and a sparse input, unknown baselines or
+settings, a negative frame count) raises a :class:`~prjax.errors.PRJaxError`; the command line
 (:mod:`prjax.tools.robustness`) prints it and exits with status 2.
 """
 from __future__ import annotations
@@ -128,8 +131,9 @@ from prjax.paths import absolute
 
 __all__ = [
     "FULL", "KITTI_LIDAR_OFFSET", "QUICK", "LidarAlignment", "RingScan", "Settings", "add_depth_noise",
-    "add_outliers", "align_lidar", "ause", "find_rings", "lidar_elevations", "pattern_sparse", "protocol_rng",
-    "reduce_beams", "reliability", "run_robustness", "select_frames", "sparsification_curve",
+    "add_outliers", "align_lidar", "ause", "calibration_frame", "find_rings", "lidar_elevations", "outlier_count",
+    "pattern_sparse", "protocol_rng", "reduce_beams", "reliability", "render_markdown", "run_robustness",
+    "select_frames", "sparsification_curve", "sparsification_fractions", "write_report",
 ]
 
 KITTI_LIDAR_OFFSET = (0.0, -0.08, -0.27)   # HDL-64E origin in camera coordinates (x right, y down, z forward), m
@@ -337,7 +341,10 @@ def align_lidar(sparse, K, offset=KITTI_LIDAR_OFFSET, *, roll_range: float = 1.5
 def _ring_peaks(elev: np.ndarray, min_separation: float, min_prominence: float, min_points: int):
     """(ring centres ascending, boundaries between them) of the elevation histogram."""
     h, lo = _histogram(elev)
-    centre = lambda i: lo + (np.asarray(i) + 0.5) * BIN_DEG  # noqa: E731
+
+    def centre(i):
+        return lo + (np.asarray(i) + 0.5) * BIN_DEG
+
     dist = max(1, int(round(min_separation / BIN_DEG)))
     cand, _ = scipy.signal.find_peaks(h, distance=dist)
     if cand.size == 0:
@@ -393,15 +400,21 @@ def reduce_beams(sparse, rings: RingScan, keep_every: int) -> np.ndarray:
 
 
 # ============================================================================ protocol 4: outliers, noise
+def outlier_count(num_points: int, fraction: float) -> int:
+    """How many of ``num_points`` input points :func:`add_outliers` replaces: ``fraction * num_points``
+    rounded to the nearest integer (halves up)."""
+    return int(math.floor(float(fraction) * int(num_points) + 0.5))
+
+
 def add_outliers(sparse, gt, fraction: float, rng: np.random.Generator) -> np.ndarray:
-    """``sparse`` with ``round(fraction * n)`` of its ``n`` points (drawn without replacement) replaced by
+    """``sparse`` with :func:`outlier_count` of its ``n`` points (drawn without replacement) replaced by
     depths uniform in [min, max] of the valid ``gt`` (of ``sparse`` when ``gt`` has no valid pixel)."""
     if not 0 <= fraction <= 1:
         raise UsageError(f"the outlier fraction must be in [0, 1], got {fraction}")
     d = np.array(sparse, np.float32, copy=True)
     flat = d.reshape(-1)
     pts = np.flatnonzero(flat > 0)
-    m = int(round(fraction * pts.size))
+    m = outlier_count(pts.size, fraction)
     if m == 0:
         return d
     ref = np.asarray(gt).reshape(-1)
@@ -517,7 +530,7 @@ def _lidar_input(cfg, lidar: str) -> tuple[bool, str]:
     if lidar == "yes":
         return True, "--lidar yes"
     if lidar == "no":
-        return False, "skipped (--lidar no)"
+        return False, "--lidar no"
     if lidar != "auto":
         raise UsageError(f"--lidar must be auto, yes or no, got {lidar!r}")
     if d.dataset == "kitti":
@@ -526,7 +539,7 @@ def _lidar_input(cfg, lidar: str) -> tuple[bool, str]:
         return True, "synthetic outdoor LiDAR (prjax.data.sparse.lidar_sparse)"
     what = {"nyu": "NYU: uniform random points", "folder": "folder data (pass --lidar yes for LiDAR scans)",
             "synthetic": f"synthetic {d.scene}: {d.sparse} points"}.get(d.dataset, d.dataset)
-    return False, f"skipped: the standard input is not a LiDAR scan ({what})"
+    return False, f"the standard input is not a LiDAR scan ({what})"
 
 
 class _Scorer:
@@ -569,11 +582,16 @@ class _Sweep:
         self.name, self.methods = name, tuple(methods)
         self.settings: dict = {}
 
-    def add(self, key, label: str, frame: str, points: int, scores: dict, extra: Mapping | None = None):
-        s = self.settings.setdefault(key, {"setting": key, "label": label, "frames": [], "points": [],
-                                           "per_frame": {m: [] for m in self.methods}, **(extra or {})})
+    def add(self, key, label: str, frame: str, points: int, scores: dict, info: Mapping | None = None,
+            **per_frame):
+        """One frame's scores of setting ``key``; ``info`` describes the setting, ``per_frame`` values
+        (e.g. ``capped=True``) are collected into one list per name."""
+        s = self.settings.setdefault(key, {"setting": key, "label": label, **(info or {}), "frames": [],
+                                           "points": [], "per_frame": {m: [] for m in self.methods}})
         s["frames"].append(frame)
         s["points"].append(int(points))
+        for k, v in per_frame.items():
+            s.setdefault(k, []).append(v)
         for m in self.methods:
             s["per_frame"][m].append(scores[m])
 
@@ -582,8 +600,8 @@ class _Sweep:
         for s in self.settings.values():
             row = {k: v for k, v in s.items() if k != "per_frame"}
             row["mean_points"] = float(np.mean(s["points"])) if s["points"] else 0.0
-            if "requested" in s:
-                row["capped_frames"] = int(sum(n < s["requested"] for n in s["points"]))
+            if "capped" in s:
+                row["capped_frames"] = int(sum(s["capped"]))
             row["metrics"] = {m: _mean(s["per_frame"][m]) for m in self.methods}
             row["per_frame_rmse"] = {m: [r["rmse"] for r in s["per_frame"][m]] for m in self.methods}
             out.append(row)
@@ -651,11 +669,12 @@ def run_robustness(checkpoint, out_dir, *, dataset: str | None = None, data_path
         for num in st.densities:
             sp = uniform_sparse(gt, int(num), protocol_rng(seed, i, "density", int(num)))
             sweeps["density"].add(int(num), f"{num} points", name, int((sp > 0).sum()), scorer(s, sp),
-                                  {"requested": int(num)})
-        for k, pattern in enumerate(st.patterns):
+                                  {"requested": int(num)}, capped=n_valid < int(num))
+        for pattern in st.patterns:
             num = min(int(st.pattern_points), n_valid)
             sp = pattern_sparse(pattern, gt, s["rgb"], num, protocol_rng(seed, i, "patterns", PATTERNS.index(pattern)))
-            sweeps["patterns"].add(pattern, pattern, name, int((sp > 0).sum()), scorer(s, sp), {"requested": num})
+            sweeps["patterns"].add(pattern, pattern, name, int((sp > 0).sum()), scorer(s, sp),
+                                   {"requested": int(st.pattern_points)}, capped=n_valid < int(st.pattern_points))
         if is_lidar:
             rs = find_rings(base, s["K"])
             rings_info.append({"frame": name, "num_rings": rs.num_rings, "points": n_base,
@@ -672,7 +691,7 @@ def run_robustness(checkpoint, out_dir, *, dataset: str | None = None, data_path
         for f in st.outlier_fractions:
             sp = add_outliers(base, gt, f, protocol_rng(seed, i, "outliers", _setting_id(f)))
             sweeps["outliers"].add(float(f), f"{100 * f:g} % outliers", name, int((sp > 0).sum()), scorer(s, sp),
-                                   {"replaced": int(round(f * n_base))})
+                                   replaced=outlier_count(n_base, f))
         for sg in st.noise_sigmas:
             sp = add_depth_noise(base, sg, protocol_rng(seed, i, "noise", _setting_id(sg)))
             sweeps["noise"].add(float(sg), f"sigma {100 * sg:g} %", name, int((sp > 0).sum()), scorer(s, sp))
@@ -721,7 +740,10 @@ def run_robustness(checkpoint, out_dir, *, dataset: str | None = None, data_path
 def _calibration_summary(frames: list[dict], fractions: np.ndarray, bins: int) -> dict:
     conf = np.concatenate([f["confidence"] for f in frames])
     correct = np.concatenate([f["correct"] for f in frames])
-    mean_curve = lambda key, k: np.mean([f[key][k] for f in frames], axis=0).tolist()  # noqa: E731
+
+    def mean_curve(key, k):
+        return np.mean([f[key][k] for f in frames], axis=0).tolist()
+
     return {
         "fractions": fractions.tolist(),
         "curves_normalised": {k: mean_curve("curves_normalised", k) for k in ("model", "oracle", "random")},
@@ -842,10 +864,10 @@ def plot_beams(res: dict, path) -> None:
     rows = res["protocols"]["beams"]["settings"]
     fig = _figure(7, 4)
     ax = fig.add_subplot(1, 1, 1)
-    _line_plot(ax, [r["keep_every"] for r in rows], rows, res["methods"], "rmse", res["units"],
-               "keep every k-th ring (1 = all rings)", log=True)
-    ax.set_xticks([r["keep_every"] for r in rows])
-    ax.set_xticklabels([str(r["keep_every"]) for r in rows])
+    xs = np.arange(len(rows))
+    _line_plot(ax, xs, rows, res["methods"], "rmse", res["units"], "rings kept (mean points per frame)")
+    ax.set_xticks(xs)
+    ax.set_xticklabels([f"{r['label']}\n({r['mean_points']:.0f})" for r in rows], fontsize=8)
     ax.legend(fontsize=7)
     ax.set_title("fewer LiDAR beams")
     fig.tight_layout()

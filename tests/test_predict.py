@@ -231,3 +231,59 @@ def test_command_line_exit_code_without_traceback(small_frame, tmp_path):
                         "--out", str(tmp_path / "o")], capture_output=True, text=True, cwd=REPO, timeout=120)
     assert r.returncode == 2
     assert "nope.png" in r.stderr and "Traceback" not in r.stderr
+
+
+# ------------------------------------------------------------------ --min_confidence
+@pytest.mark.slow
+def test_min_confidence_leaves_unconfident_pixels_invalid(tiny_workdir, small_frame, tmp_path, capsys):
+    from prjax.checkpoint import load_checkpoint
+    from prjax.data.folder import load_frame
+
+    ck = load_checkpoint(tiny_workdir)
+    s = load_frame(small_frame / "rgb.png", small_frame / "sparse.png")
+    res = predict.inference_fn(ck.config.model)(ck.variables, s["rgb"][None], s["sparse"][None])
+    conf = np.asarray(res["confidence"][0, ..., 0])
+    c = float(np.median(conf))                        # about half of the pixels are below it
+    out = tmp_path / "o"
+    code, stdout, err = run_main(["--checkpoint", tiny_workdir, "--rgb", small_frame / "rgb.png",
+                                  "--sparse", small_frame / "sparse.png", "--out", out, "--min_confidence", c],
+                                 capsys)
+    assert code == 0, err
+    keep = conf >= c
+    assert 0 < keep.sum() < keep.size
+    png = cv2.imread(str(out / "rgb.png"), cv2.IMREAD_UNCHANGED)
+    npy = np.load(out / "rgb.npy")
+    assert np.array_equal(png > 0, keep & (npy > 1 / 512))    # left invalid exactly where confidence < C
+    assert (npy > 0).all() and npy.shape == conf.shape         # the .npy stays dense
+    rec = json.loads((out / "predictions.json").read_text())
+    assert rec["min_confidence"] == c
+    assert rec["frames"][0]["kept_fraction"] == pytest.approx(float(keep.mean()))
+    assert "% of the pixels kept" in stdout
+
+
+def test_min_confidence_bad_values(small_frame, tmp_path, capsys):
+    for bad in ("1.5", "-0.1", "nan"):
+        code, _, err = run_main(["--checkpoint", tmp_path / "no_run", "--rgb", small_frame / "rgb.png",
+                                 "--sparse", small_frame / "sparse.png", "--out", tmp_path / "o",
+                                 "--min_confidence", bad], capsys)
+        assert code == 2 and "--min_confidence must be in [0, 1]" in err, (bad, err)
+    assert predict.check_min_confidence(None) is None and predict.check_min_confidence(0) == 0.0
+
+
+@pytest.mark.slow
+def test_min_confidence_needs_a_prnet_and_no_kitti_submission(tiny_workdir, small_frame, tmp_path):
+    import copy
+    import dataclasses
+
+    from prjax.checkpoint import load_checkpoint
+    from prjax.errors import UsageError
+
+    ck = load_checkpoint(tiny_workdir)
+    cfg = copy.deepcopy(ck.config)
+    cfg.model.name = "regression"
+    frames = predict.match_frames(small_frame / "rgb.png", small_frame / "sparse.png")
+    with pytest.raises(UsageError, match="'regression' network, which has none"):
+        predict.predict_frames(dataclasses.replace(ck, config=cfg), frames, tmp_path / "o", min_confidence=0.5)
+    with pytest.raises(UsageError, match="KITTI benchmark"):
+        predict.predict_frames(ck, frames, tmp_path / "o", min_confidence=0.5, kitti_submission=True)
+    assert not (tmp_path / "o").exists()                        # nothing written

@@ -192,6 +192,7 @@ def test_outliers_replace_an_exact_fraction_of_the_points():
     gt = holey_gt((40, 50), valid=1500, seed=2)
     sp = uniform_sparse(gt, 200, np.random.default_rng(0))
     lo, hi = gt[gt > 0].min(), gt[gt > 0].max()
+    assert [rb.outlier_count(50, f) for f in (0.01, 0.05, 0.07, 0.1)] == [1, 3, 4, 5]   # 0.5 and 3.5 round up
     for f, want in ((0.01, 2), (0.05, 10), (0.10, 20), (0.123, 25), (1.0, 200)):
         out = rb.add_outliers(sp, gt, f, rb.protocol_rng(0, 0, "outliers", 1))
         assert out.shape == sp.shape and np.array_equal(out > 0, sp > 0)     # same pixels
@@ -296,7 +297,7 @@ def test_report_end_to_end_and_deterministic(tiny_workdir, tmp_path):
     assert max(dens[5000]["points"]) <= 64 * 64
     n0 = P["standard"]["settings"][0]["points"]
     out5 = P["outliers"]["settings"][1]
-    assert out5["setting"] == 0.05 and out5["replaced"] == int(round(0.05 * n0[0]))
+    assert out5["setting"] == 0.05 and out5["replaced"] == [rb.outlier_count(n, 0.05) for n in n0]
     assert P["outliers"]["settings"][0]["metrics"] == P["standard"]["settings"][0]["metrics"]
     assert "skipped" in P["beams"] and "not a LiDAR scan" in P["beams"]["skipped"]
     cal = P["calibration"]

@@ -409,3 +409,26 @@ def test_two_devices_match_one_device(tmp_path):
     r = subprocess.run([sys.executable, str(script), cache, str(REPO / "tests")], env=env,
                        capture_output=True, text=True, timeout=600, cwd=REPO)
     assert r.returncode == 0 and "TWO-DEVICE OK" in r.stdout, (r.stdout[-3000:] + r.stderr[-5000:])
+
+
+@pytest.mark.slow
+def test_metrics_stay_on_the_device_between_log_steps(base_run, tmp_path, monkeypatch):
+    """With log_every_steps=8 the loop fetches metrics from the device once per 8 steps (and before the
+    epoch-end checkpoints, which fall on the same steps), not after every step; the logged means equal
+    the per-step values of the reference run."""
+    calls = []
+    real = train_lib.Task.fetch_many
+
+    def counting(self, metrics_list):
+        calls.append(len(metrics_list))
+        return real(self, metrics_list)
+
+    monkeypatch.setattr(train_lib.Task, "fetch_many", counting)
+    cfg = small_config(log_every_steps=8, checkpoint_every_steps=0, max_steps=32)
+    train_lib.train_and_evaluate(cfg, str(tmp_path / "run"))
+    assert sum(calls) == 32 and len(calls) <= 32 // 8 + 1, calls
+    logged = train_lib.read_jsonl(tmp_path / "run" / "train.jsonl")
+    assert [r["step"] for r in logged] == [8, 16, 24, 32]
+    ref = losses_by_step(base_run[0])
+    for r in logged:
+        assert r["loss"] == pytest.approx(np.mean([ref[s] for s in range(r["step"] - 7, r["step"] + 1)]), rel=1e-4)

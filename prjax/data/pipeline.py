@@ -77,7 +77,8 @@ def _synthetic(c, split: str, seed: int):
                             density_range=tuple(c.get("sparse_density_range", (0.0, 0.0))),
                             patterns=tuple(c.get("sparse_patterns", ("uniform",))),
                             sensor=bool(c.get("sensor_effects", False)),
-                            appearance=bool(c.get("appearance_aug", False)), clutter=bool(c.get("clutter", False)))
+                            appearance=bool(c.get("appearance_aug", False)), clutter=bool(c.get("clutter", False)),
+                            rgb_dropout=float(c.get("rgb_dropout", 0.0)))
 
 
 def _nyu(c, split: str, seed: int):

@@ -640,13 +640,17 @@ class SyntheticDataset:
       structured-light sensor (:func:`prjax.data.sensor.structured_light`: noise, quantisation,
       holes); train frames get a new sensor draw every epoch, val frames a fixed one;
     * ``appearance`` (train only): camera effects on the RGB (:func:`prjax.data.sensor.photometric`);
+    * ``rgb_dropout`` (train only): the probability that a frame's RGB is replaced by a flat grey
+      image of random brightness, so that the network also learns to complete depth from the
+      sparse points alone and leans less on appearance cues that differ between rendered and
+      real images;
     * ``clutter``: indoor rooms 2-10 m deep with more objects and furniture against the walls.
     """
 
     def __init__(self, scene: str = "indoor", size: int = 2048, height: int = 228, width: int = 304,
                  seed: int = 0, split: str = "train", sparse: str = "uniform", num_sparse: int = 500,
                  density_range=(0.0, 0.0), patterns=("uniform",), sensor: bool = False, appearance: bool = False,
-                 clutter: bool = False):
+                 clutter: bool = False, rgb_dropout: float = 0.0):
         if scene not in ("indoor", "outdoor"):
             raise ValueError(f"scene must be 'indoor' or 'outdoor', got {scene!r}")
         if split not in SPLITS:
@@ -664,7 +668,10 @@ class SyntheticDataset:
         self.scene, self.size, self.height, self.width = scene, int(size), int(height), int(width)
         self.seed, self.split, self.sparse, self.num_sparse = int(seed), split, sparse, int(num_sparse)
         self.density_range, self.patterns = (lo, hi), tuple(patterns)
+        if not 0.0 <= rgb_dropout <= 1.0:
+            raise ValueError(f"rgb_dropout must be a probability, got {rgb_dropout}")
         self.sensor, self.appearance, self.clutter = bool(sensor), bool(appearance), bool(clutter)
+        self.rgb_dropout = float(rgb_dropout)
         self.K = synthetic_intrinsics(scene, self.height, self.width)
 
     def __len__(self) -> int:
@@ -692,6 +699,8 @@ class SyntheticDataset:
             depth = sensor_lib.structured_light(depth, rgb, rng, max_range=INDOOR_RANGE[1])
         if self.appearance and self.split == "train":
             rgb = sensor_lib.photometric(rgb, rng)
+        if self.rgb_dropout and self.split == "train" and rng.random() < self.rgb_dropout:
+            rgb = np.full_like(rgb, rng.uniform(0.1, 0.9))
         if self.sparse == "lidar":
             sparse = lidar_sparse(depth, K, rng)
         else:
