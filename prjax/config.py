@@ -28,6 +28,7 @@ from ml_collections.config_flags import config_path, tuple_parser
 
 from prjax import pr
 from prjax.data import pipeline
+from prjax.data.sparse import PATTERNS
 from prjax.errors import ConfigError
 from prjax.losses import RESIDUAL_FROM_DEPTH, RESIDUAL_TARGETS
 from prjax.model import MODELS
@@ -204,7 +205,11 @@ def apply_overrides(cfg, overrides: Sequence[str]):
         if parser is None:
             raise ConfigError(f"--config.{key}: fields of type {kind.__name__} cannot be set on the command line")
         try:
-            cfg.update_from_flattened_dict({key: parser.parse(text)})
+            value = parser.parse(text)
+            if kind is tuple and len(value) == 1 and isinstance(value[0], str) and "," in value[0]:
+                # TupleParser reads an unquoted "(a,b)" / "a,b" as one string: split it into names
+                value = tuple(v.strip().strip("'\"") for v in value[0].strip("()[] ").split(",") if v.strip())
+            cfg.update_from_flattened_dict({key: value})
         except (absl_flags.Error, TypeError, ValueError, KeyError) as e:
             raise ConfigError(f"bad value for --config.{key}: {text!r} ({e})") from e
     return cfg
@@ -255,6 +260,12 @@ def validate_config(config: ml_collections.ConfigDict, *, num_devices: int | Non
     need(d.num_sparse > 0 or d.sparse == "given", f"data.num_sparse={d.num_sparse}: need > 0")
     need(d.prefetch >= 0 and d.num_workers >= 1,
          f"data.prefetch={d.prefetch}, data.num_workers={d.num_workers}: need prefetch >= 0, num_workers >= 1")
+    lo, hi = (tuple(d.sparse_density_range) + (0.0, 0.0))[:2]
+    need(len(d.sparse_density_range) == 2 and (hi == 0 or 0 < lo <= hi),
+         f"data.sparse_density_range={tuple(d.sparse_density_range)}: need (lo, hi) with 0 < lo <= hi, or (0, 0)")
+    need(len(d.sparse_patterns) > 0 and set(d.sparse_patterns) <= set(PATTERNS),
+         f"data.sparse_patterns={tuple(d.sparse_patterns)}: expected a non-empty subset of {PATTERNS}")
+    need(0.0 <= d.rgb_dropout <= 1.0, f"data.rgb_dropout={d.rgb_dropout}: need a probability in [0, 1]")
     if d.dataset == "synthetic":
         need(d.scene in ("indoor", "outdoor"), f"data.scene={d.scene!r}: expected 'indoor' or 'outdoor'")
         need(d.train_size > 0, f"data.train_size={d.train_size}: need > 0 for synthetic data")

@@ -613,13 +613,7 @@ class Run:
         self.config, self.workdir, self.t_start = config, workdir, t_start
         self.proc, self.nproc = jax.process_index(), jax.process_count()
         self.primary = self.proc == 0
-        try:
-            workdir.mkdir(parents=True, exist_ok=True)
-        except OSError as e:
-            raise OutputError(f"cannot create the work directory {workdir}: {e}") from e
-        self.ckpts = ckpt_lib.Checkpoints(workdir, keep=config.keep_checkpoints, primary=self.primary)
-        self.train_iter = None
-        self.pbar = None
+        self.ckpts = self.train_iter = self.pbar = None
 
     def say(self, *a) -> None:
         if self.primary:
@@ -629,6 +623,13 @@ class Run:
     # ------------------------------------------------------------------ set-up
     def restore_or_init(self) -> None:
         config, workdir = self.config, self.workdir
+        train_ds, val_ds, self.train_iter, self.make_val_iter, self.local_batch = _make_data(
+            config, self.proc, self.nproc)      # bad data fails here, before orbax starts any thread
+        try:
+            workdir.mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            raise OutputError(f"cannot create the work directory {workdir}: {e}") from e
+        self.ckpts = ckpt_lib.Checkpoints(workdir, keep=config.keep_checkpoints, primary=self.primary)
         resuming = self.ckpts.latest_step() is not None
         if resuming:
             diffs = ckpt_lib.check_resume_compatible(workdir, config)
@@ -638,9 +639,6 @@ class Run:
                          + ", ".join(f"{k}: {a!r} -> {b!r}" for k, (a, b) in other.items()))
         if self.primary:
             ckpt_lib.save_config(workdir, config)
-
-        train_ds, val_ds, self.train_iter, self.make_val_iter, self.local_batch = _make_data(
-            config, self.proc, self.nproc)
         self.val_shape = tuple(np.shape(val_ds.get(0)["rgb"])[:2])   # KITTI validates on taller crops
         self.steps_per_epoch = int(self.train_iter.steps_per_epoch)
         if self.steps_per_epoch < 1:
@@ -834,7 +832,8 @@ class Run:
     def close(self, quiet: bool = False) -> None:
         """Wait for the checkpoint saves, stop the data threads (``quiet``: while another error propagates)."""
         try:
-            self.ckpts.close(quiet=quiet)
+            if self.ckpts is not None:
+                self.ckpts.close(quiet=quiet)
         finally:
             if self.train_iter is not None:
                 self.train_iter.close()
