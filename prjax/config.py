@@ -112,7 +112,7 @@ def base_config() -> ml_collections.ConfigDict:
     c.data.sparse_patterns = ("uniform",)     # training patterns mixed per frame: uniform | scanlines | keypoints
     c.data.sensor_effects = False     # structured-light depth: noise ~ z^2, quantisation, holes (prjax/data/sensor.py)
     c.data.appearance_aug = False     # camera effects on training RGB: gamma, jitter, blur, noise, JPEG
-    c.data.clutter = False            # indoor rooms 2-10 m deep, more objects, furniture against the walls
+    c.data.clutter = False            # indoor rooms 2-10 m deep, more objects, wall furniture, fBm and decal textures
     c.data.rgb_dropout = 0.0          # probability that a training frame's RGB is blanked (flat grey)
     c.data.augment = True             # training augmentation (each part below switchable)
     c.data.aug_scale = True

@@ -73,14 +73,18 @@ def synthetic_intrinsics(scene: str, height: int, width: int) -> np.ndarray:
 # ----------------------------------------------------------------------------- materials
 
 class Material:
-    """Two colours mixed by a texture pattern: kind in solid | checker | stripes | noise."""
+    """Two colours mixed by a texture pattern: kind in solid | checker | stripes | noise | fbm | decals.
 
-    __slots__ = ("c1", "c2", "kind", "freq", "angle", "noise")
+    ``fbm``: four octaves of value noise (a natural-looking texture); ``decals``: flat rectangles of
+    other colours on the base colour (posters, windows, labels: colour edges without a depth edge)."""
 
-    def __init__(self, c1, c2, kind, freq, angle, noise):
+    __slots__ = ("c1", "c2", "kind", "freq", "angle", "noise", "decals")
+
+    def __init__(self, c1, c2, kind, freq, angle, noise, decals=()):
         self.c1 = np.asarray(c1, np.float32)
         self.c2 = np.asarray(c2, np.float32)
         self.kind, self.freq, self.angle, self.noise = kind, freq, angle, noise
+        self.decals = tuple(decals)     # (a0, a1, b0, b1, rgb) rectangles in texture coordinates (metres)
 
     def pattern(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
         f = self.freq
@@ -91,9 +95,17 @@ class Material:
             return (np.floor(a * np.float32(ca * f) + b * np.float32(sa * f)) % 2).astype(np.float32, copy=False)
         if self.kind == "noise":
             return _value_noise(self.noise, a * f, b * f)
+        if self.kind == "fbm":
+            t = sum(0.5 ** o * _value_noise(self.noise, a * f * 2 ** o + 7.3 * o, b * f * 2 ** o) for o in range(4))
+            return np.clip((t / 1.875 - 0.5) * 2.0 + 0.5, 0, 1).astype(np.float32, copy=False)
         return np.zeros(a.shape, np.float32)
 
     def colour(self, a, b):
+        if self.kind == "decals":
+            col = np.repeat(self.c1[None], a.shape[0], axis=0)
+            for a0, a1, b0, b1, c in self.decals:
+                col[(a >= a0) & (a < a1) & (b >= b0) & (b < b1)] = c
+            return col
         if self.kind == "solid":
             return np.broadcast_to(self.c1, (a.shape[0], 3))
         t = self.pattern(a, b)[:, None]
@@ -122,11 +134,21 @@ def _random_colour(rng, lo=0.15, hi=0.95):
 
 
 def _random_material(rng, noise_grid, kinds=("solid", "checker", "stripes", "noise"),
-                     p=(0.3, 0.25, 0.2, 0.25), freq=(1.0, 6.0)):
-    kind = rng.choice(kinds, p=p)
+                     p=(0.3, 0.25, 0.2, 0.25), freq=(1.0, 6.0), rich: bool = False):
+    if rich and rng.random() < 0.5:      # natural texture or flat decals instead
+        kind = "fbm" if rng.random() < 0.5 else "decals"
+    else:
+        kind = str(rng.choice(kinds, p=p))
     c1 = _random_colour(rng)
     c2 = np.clip(c1 + rng.uniform(-0.45, 0.45, size=3), 0.02, 1.0)
-    return Material(c1, c2, str(kind), rng.uniform(*freq), rng.uniform(0, np.pi), noise_grid)
+    decals = ()
+    if kind == "decals":
+        n = int(rng.integers(3, 13))
+        ca, cb = rng.uniform(-4.0, 10.0, n), rng.uniform(-1.0, 4.0, n)
+        ha, hb = rng.uniform(0.05, 0.8, n), rng.uniform(0.05, 0.8, n)
+        decals = tuple((ca[i] - ha[i], ca[i] + ha[i], cb[i] - hb[i], cb[i] + hb[i],
+                        _random_colour(rng, 0.02, 1.0).astype(np.float32)) for i in range(n))
+    return Material(c1, c2, kind, rng.uniform(*freq), rng.uniform(0, np.pi), noise_grid, decals)
 
 
 # ----------------------------------------------------------------------------- primitives
@@ -348,16 +370,16 @@ def _indoor_scene(rng, noise_grid, clutter: bool = False):
     else:
         W, L, Ht = rng.uniform(3.0, 6.0), rng.uniform(3.5, 7.5), rng.uniform(2.4, 3.0)
     lo, hi = np.array([-W / 2, 0.0, 0.0]), np.array([W / 2, Ht, L])
-    wall = _random_material(rng, noise_grid, p=(0.45, 0.1, 0.2, 0.25), freq=(0.5, 3.0))
+    wall = _random_material(rng, noise_grid, p=(0.45, 0.1, 0.2, 0.25), freq=(0.5, 3.0), rich=clutter)
     mats = []
     for face in range(6):
         if face == 2:    # floor
-            mats.append(_random_material(rng, noise_grid, p=(0.1, 0.4, 0.25, 0.25), freq=(1.0, 4.0)))
+            mats.append(_random_material(rng, noise_grid, p=(0.1, 0.4, 0.25, 0.25), freq=(1.0, 4.0), rich=clutter))
         elif face == 3:  # ceiling
             mats.append(Material([0.85, 0.85, 0.82], [0.75, 0.75, 0.72], "solid", 1.0, 0.0, noise_grid))
         else:
             mats.append(wall if rng.random() < 0.6 else
-                        _random_material(rng, noise_grid, p=(0.5, 0.1, 0.2, 0.2), freq=(0.5, 3.0)))
+                        _random_material(rng, noise_grid, p=(0.5, 0.1, 0.2, 0.2), freq=(0.5, 3.0), rich=clutter))
     room = Room(lo, hi, mats)
     cam = np.array([rng.uniform(-W / 4, W / 4), rng.uniform(1.0, 1.7), rng.uniform(0.2, min(0.8, L / 4))])
     yaw = rng.uniform(-0.6, 0.6)
@@ -378,7 +400,7 @@ def _indoor_scene(rng, noise_grid, clutter: bool = False):
                 break
         else:
             continue
-        mat = mats[0] if rng.random() < 0.12 else _random_material(rng, noise_grid)
+        mat = mats[0] if rng.random() < 0.12 else _random_material(rng, noise_grid, rich=clutter)
         kind = rng.choice(["box", "sphere", "cylinder", "table"], p=(0.35, 0.2, 0.2, 0.25))
         if kind == "box":
             half = rng.uniform([0.15, 0.15, 0.15], [0.7, 0.8, 0.6])
@@ -415,7 +437,7 @@ def _wall_furniture(rng, noise_grid, lo, hi, room_height) -> list:
     """1-4 cabinets, shelves and doors flush with the side and back walls of the room."""
     out = []
     for _ in range(int(rng.integers(1, 5))):
-        mat = _random_material(rng, noise_grid)
+        mat = _random_material(rng, noise_grid, rich=True)
         width, height = rng.uniform(0.4, 2.0), rng.uniform(0.4, min(2.3, room_height - 0.05))
         depth = rng.uniform(0.05, 0.6)
         wall = rng.integers(0, 3)          # 0 left, 1 right, 2 back
@@ -644,7 +666,8 @@ class SyntheticDataset:
       image of random brightness, so that the network also learns to complete depth from the
       sparse points alone and leans less on appearance cues that differ between rendered and
       real images;
-    * ``clutter``: indoor rooms 2-10 m deep with more objects and furniture against the walls.
+    * ``clutter``: indoor rooms 2-10 m deep with more objects, furniture against the walls, and natural
+      (fBm) and decal textures (colour edges without a depth edge).
     """
 
     def __init__(self, scene: str = "indoor", size: int = 2048, height: int = 228, width: int = 304,
