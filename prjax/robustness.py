@@ -116,13 +116,11 @@ import jax.numpy as jnp
 import numpy as np
 import scipy.ndimage
 import scipy.signal
-from matplotlib.backends.backend_agg import FigureCanvasAgg
-from matplotlib.figure import Figure
 
 from prjax import baselines as bl
 from prjax import evaluate as ev
 from prjax import metrics as metrics_lib
-from prjax import pr
+from prjax import pr, viz
 from prjax.checkpoint import Checkpoint, load_checkpoint
 from prjax.data.sparse import PATTERNS, keypoint_sparse, scanline_sparse, uniform_sparse
 from prjax.errors import DataError, OutputError, UsageError
@@ -762,12 +760,6 @@ def _calibration_summary(frames: list[dict], fractions: np.ndarray, bins: int) -
 
 
 # ============================================================================ report
-def _figure(w: float, h: float) -> Figure:
-    fig = Figure(figsize=(w, h), dpi=90)
-    FigureCanvasAgg(fig)
-    return fig
-
-
 def _scale(units: str) -> tuple[float, str]:
     """(factor from metres, unit name) of RMSE / MAE in the table units."""
     return (1000.0, "mm") if units == "kitti" else (1.0, "m")
@@ -828,7 +820,7 @@ def _line_plot(ax, xs, rows, methods, metric, units, xlabel, log=False):
 
 def plot_density(res: dict, path) -> None:
     rows = res["protocols"]["density"]["settings"]
-    fig = _figure(14, 4)
+    fig = viz.figure(14, 4)
     for k, (metric, _) in enumerate(REPORT_METRICS):
         ax = fig.add_subplot(1, 3, k + 1)
         _line_plot(ax, [r["mean_points"] for r in rows], rows, res["methods"], metric, res["units"],
@@ -843,7 +835,7 @@ def plot_density(res: dict, path) -> None:
 def plot_patterns(res: dict, path) -> None:
     rows = res["protocols"]["patterns"]["settings"]
     f, u = _scale(res["units"])
-    fig = _figure(8, 4)
+    fig = viz.figure(8, 4)
     ax = fig.add_subplot(1, 1, 1)
     methods = list(res["methods"].items())
     w = 0.8 / max(1, len(methods))
@@ -862,7 +854,7 @@ def plot_patterns(res: dict, path) -> None:
 
 def plot_beams(res: dict, path) -> None:
     rows = res["protocols"]["beams"]["settings"]
-    fig = _figure(7, 4)
+    fig = viz.figure(7, 4)
     ax = fig.add_subplot(1, 1, 1)
     xs = np.arange(len(rows))
     _line_plot(ax, xs, rows, res["methods"], "rmse", res["units"], "rings kept (mean points per frame)")
@@ -875,7 +867,7 @@ def plot_beams(res: dict, path) -> None:
 
 
 def plot_noise(res: dict, path) -> None:
-    fig = _figure(12, 4)
+    fig = viz.figure(12, 4)
     for k, (key, xlabel) in enumerate((("outliers", "outliers [% of the input points]"),
                                        ("noise", "relative depth noise sigma [%]"))):
         rows = res["protocols"][key]["settings"]
@@ -888,7 +880,7 @@ def plot_noise(res: dict, path) -> None:
 
 
 def plot_sparsification(cal: dict, path) -> None:
-    fig = _figure(6.5, 4.5)
+    fig = viz.figure(6.5, 4.5)
     ax = fig.add_subplot(1, 1, 1)
     f = np.asarray(cal["fractions"])
     for k, style in (("model", "-"), ("oracle", "--"), ("random", ":")):
@@ -905,7 +897,7 @@ def plot_sparsification(cal: dict, path) -> None:
 
 
 def plot_reliability(rel: dict, path) -> None:
-    fig = _figure(6.5, 4.5)
+    fig = viz.figure(6.5, 4.5)
     ax = fig.add_subplot(1, 1, 1)
     e = np.asarray(rel["edges"])
     mids, width = 0.5 * (e[:-1] + e[1:]), np.diff(e)

@@ -57,8 +57,6 @@ import jax
 import jax.numpy as jnp
 import matplotlib
 import numpy as np
-from matplotlib.backends.backend_agg import FigureCanvasAgg
-from matplotlib.figure import Figure
 
 from prjax import baselines as bl
 from prjax import checkpoint as ckpt_lib
@@ -393,20 +391,13 @@ def rank_of_full(summary: Mapping[str, dict]) -> tuple[int, int] | None:
 
 
 # ============================================================================ plots and pictures
-def _figure(w, h):
-
-    fig = Figure(figsize=(w, h), dpi=90)
-    FigureCanvasAgg(fig)
-    return fig
-
-
 def plot_rmse(summary: Mapping[str, dict], path) -> pathlib.Path:
     """Left: RMSE per variant (each seed a dot, mean +- std as a bar); baselines as dashed lines.
     Right: RMSE relative to the full model, ours vs the paper's NYU numbers."""
     keys = [v.key for v in VARIANTS if v.key in summary and summary[v.key].get("n")]
     trained = [k for k in keys if VARIANT_BY_KEY[k].trained]
     base = [k for k in keys if not VARIANT_BY_KEY[k].trained]
-    fig = _figure(11, 0.42 * max(4, len(trained)) + 1.6)
+    fig = viz.figure(11, 0.42 * max(4, len(trained)) + 1.6)
     ax = fig.add_subplot(1, 2, 1)
     ys = np.arange(len(trained))[::-1]
     for y, k in zip(ys, trained):
@@ -455,7 +446,7 @@ def plot_training_curves(run_dirs: Mapping[str, Sequence], path) -> pathlib.Path
     """Training loss (each variant's own objective) and train depth L1 vs step, mean over seeds."""
 
 
-    fig = _figure(12.5, 4.0)
+    fig = viz.figure(12.5, 4.0)
     axes = [fig.add_subplot(1, 2, i + 1) for i in range(2)]
     cmap = matplotlib.colormaps["tab20"]
     drawn = 0

@@ -41,6 +41,14 @@ PNG16_SCALE = 256.0
 
 
 # ----------------------------------------------------------------------------- helpers
+def figure(width: float, height: float, dpi: int = 90) -> Figure:
+    """A matplotlib Figure on the Agg canvas (no pyplot, no display), ``width`` x ``height`` inches."""
+    fig = Figure(figsize=(width, height), dpi=dpi)
+    FigureCanvasAgg(fig)
+    return fig
+
+
+
 def _lut(cmap: str, n: int = 256) -> np.ndarray:
     """(n, 3) uint8 RGB look-up table of a matplotlib colour map (``"name_r"`` reverses)."""
     try:
@@ -481,8 +489,7 @@ def plot_curves(
     order = sorted(series, key=lambda kk: (kk[0] != "train", kk[1]))
     ncols = max(1, min(ncols, len(order)))
     nrows = math.ceil(len(order) / ncols)
-    fig = Figure(figsize=(4.2 * ncols, 3.0 * nrows), dpi=100)
-    FigureCanvasAgg(fig)
+    fig = figure(4.2 * ncols, 3.0 * nrows, dpi=100)
     for i, kk in enumerate(order):
         xname, xs, ys = series[kk]
         xs, ys = np.asarray(xs), np.asarray(ys)
