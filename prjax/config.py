@@ -114,6 +114,7 @@ def base_config() -> ml_collections.ConfigDict:
     c.data.appearance_aug = False     # camera effects on training RGB: gamma, jitter, blur, noise, JPEG
     c.data.clutter = False            # indoor rooms 2-10 m deep, more objects, wall furniture, fBm and decal textures
     c.data.rgb_dropout = 0.0          # probability that a training frame's RGB is blanked (flat grey)
+    c.data.zoom_range = (1.0, 1.0)    # training focal length x a factor in [lo, hi] (log-uniform): crops of larger images
     c.data.augment = True             # training augmentation (each part below switchable)
     c.data.aug_scale = True
     c.data.aug_rotate = True
@@ -266,6 +267,8 @@ def validate_config(config: ml_collections.ConfigDict, *, num_devices: int | Non
     need(len(d.sparse_patterns) > 0 and set(d.sparse_patterns) <= set(PATTERNS),
          f"data.sparse_patterns={tuple(d.sparse_patterns)}: expected a non-empty subset of {PATTERNS}")
     need(0.0 <= d.rgb_dropout <= 1.0, f"data.rgb_dropout={d.rgb_dropout}: need a probability in [0, 1]")
+    zl, zh = (tuple(d.zoom_range) + (1.0, 1.0))[:2]
+    need(len(d.zoom_range) == 2 and 0 < zl <= zh, f"data.zoom_range={tuple(d.zoom_range)}: need 0 < lo <= hi")
     if d.dataset == "synthetic":
         need(d.scene in ("indoor", "outdoor"), f"data.scene={d.scene!r}: expected 'indoor' or 'outdoor'")
         need(d.train_size > 0, f"data.train_size={d.train_size}: need > 0 for synthetic data")

@@ -78,7 +78,8 @@ def _synthetic(c, split: str, seed: int):
                             patterns=tuple(c.get("sparse_patterns", ("uniform",))),
                             sensor=bool(c.get("sensor_effects", False)),
                             appearance=bool(c.get("appearance_aug", False)), clutter=bool(c.get("clutter", False)),
-                            rgb_dropout=float(c.get("rgb_dropout", 0.0)))
+                            rgb_dropout=float(c.get("rgb_dropout", 0.0)),
+                            zoom_range=tuple(c.get("zoom_range", (1.0, 1.0))))
 
 
 def _nyu(c, split: str, seed: int):

@@ -633,12 +633,15 @@ def make_scene(scene: str, rng: np.random.Generator, clutter: bool = False) -> d
 
 
 def render_frame(scene: str, height: int, width: int, seed: int, index: int, split: str = "train",
-                 clutter: bool = False):
-    """(rgb, depth, K) of scene ``index`` of ``seed``: always the same image."""
+                 clutter: bool = False, zoom: float = 1.0):
+    """(rgb, depth, K) of scene ``index`` of ``seed``: always the same image. ``zoom`` multiplies the
+    focal length (the same scene through a longer lens: what a crop of a higher-resolution image sees)."""
     if split not in SPLITS:
         raise ValueError(f"split must be one of {sorted(SPLITS)}, got {split!r}")
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), SPLITS[split], int(index)]))
     K = synthetic_intrinsics(scene, height, width)
+    K[0, 0] *= zoom
+    K[1, 1] *= zoom
     sc = make_scene(scene, rng, clutter)
     rgb, depth = render(sc, K, height, width, rng)
     return rgb, depth, K
@@ -667,13 +670,16 @@ class SyntheticDataset:
       sparse points alone and leans less on appearance cues that differ between rendered and
       real images;
     * ``clutter``: indoor rooms 2-10 m deep with more objects, furniture against the walls, and natural
-      (fBm) and decal textures (colour edges without a depth edge).
+      (fBm) and decal textures (colour edges without a depth edge);
+    * ``zoom_range=(lo, hi)`` (train only): the focal length of each frame is multiplied by a factor
+      log-uniform in [lo, hi], so that a 96x128 training frame also looks like a crop of a 2-4x
+      larger image (objects, edges and textures as large in pixels as at 640x480).
     """
 
     def __init__(self, scene: str = "indoor", size: int = 2048, height: int = 228, width: int = 304,
                  seed: int = 0, split: str = "train", sparse: str = "uniform", num_sparse: int = 500,
                  density_range=(0.0, 0.0), patterns=("uniform",), sensor: bool = False, appearance: bool = False,
-                 clutter: bool = False, rgb_dropout: float = 0.0):
+                 clutter: bool = False, rgb_dropout: float = 0.0, zoom_range=(1.0, 1.0)):
         if scene not in ("indoor", "outdoor"):
             raise ValueError(f"scene must be 'indoor' or 'outdoor', got {scene!r}")
         if split not in SPLITS:
@@ -695,6 +701,10 @@ class SyntheticDataset:
             raise ValueError(f"rgb_dropout must be a probability, got {rgb_dropout}")
         self.sensor, self.appearance, self.clutter = bool(sensor), bool(appearance), bool(clutter)
         self.rgb_dropout = float(rgb_dropout)
+        zl, zh = (float(x) for x in zoom_range)
+        if not 0 < zl <= zh:
+            raise ValueError(f"zoom_range must be (lo, hi) with 0 < lo <= hi, got {tuple(zoom_range)}")
+        self.zoom_range = (zl, zh)
         self.K = synthetic_intrinsics(scene, self.height, self.width)
 
     def __len__(self) -> int:
@@ -715,8 +725,12 @@ class SyntheticDataset:
     def get(self, index: int, epoch: int = 0) -> dict:
         if not 0 <= index < self.size:
             raise IndexError(f"index {index} out of range for {self.size} samples")
+        zoom = 1.0
+        if self.split == "train" and self.zoom_range != (1.0, 1.0):
+            zrng = np.random.default_rng(np.random.SeedSequence([self.seed, 4, int(index), int(epoch)]))
+            zoom = float(np.exp(zrng.uniform(np.log(self.zoom_range[0]), np.log(self.zoom_range[1]))))
         rgb, depth, K = render_frame(self.scene, self.height, self.width, self.seed, index, self.split,
-                                     self.clutter)
+                                     self.clutter, zoom)
         rng = self.sparse_rng(index, epoch)
         if self.sensor:
             depth = sensor_lib.structured_light(depth, rgb, rng, max_range=INDOOR_RANGE[1])
