@@ -22,7 +22,7 @@ by measurement, one change at a time (pretrained/RESEARCH.md):
 """
 from prjax.config import base_config
 
-STEPS = 4000
+STEPS = 3200
 
 
 def get_config():
@@ -37,7 +37,7 @@ def get_config():
     c.data.sensor_effects = True
     c.data.appearance_aug = True
     c.data.clutter = True
-    c.data.rgb_dropout = 0.0
+    c.data.rgb_dropout = 0.3                   # blank RGB in 30 % of the samples: lean on the sparse points (E6b)
     c.data.num_workers = 2                     # the realism options cost ~10 ms per frame at 96x128
     c.data.prefetch = 4
     c.batch_size = 8
@@ -48,8 +48,8 @@ def get_config():
     c.eval_every_epochs = 1
     c.num_val_pictures = 2
     c.log_every_steps = 25
-    c.checkpoint_every_steps = 250             # resumable: at most 250 steps are lost to an interruption
-    c.keep_checkpoints = 2
+    c.checkpoint_every_steps = 400             # resumable: at most one epoch (400 steps) is lost to an interruption
+    c.keep_checkpoints = 8                     # every epoch's checkpoint, to score the training-length curve
     c.progress_bar = True
 
     c.model.prior = "pyramid"
