@@ -40,6 +40,7 @@ Loading needs only jax, numpy and the standard library::
 """
 from __future__ import annotations
 
+import contextlib
 import io
 import json
 import pathlib
@@ -116,7 +117,9 @@ def _out_names(exp) -> list[str]:
 
 
 def save_exported(path, exp, weights, meta) -> pathlib.Path:
-    """Write the zip archive described in the module docstring."""
+    """Write the zip archive described in the module docstring (as ``<path>.tmp``, renamed to ``path``
+    when complete; removed on any failure, so a failed export leaves no partial file, and an
+    earlier file at ``path`` stays as it was)."""
     try:
         blob = bytes(exp.serialize())
     except ImportError as e:  # jax needs the optional 'flatbuffers' package to serialise
@@ -125,6 +128,7 @@ def save_exported(path, exp, weights, meta) -> pathlib.Path:
     buf = io.BytesIO()
     np.savez(buf, **{f"w{i:05d}": w for i, w in enumerate(weights)})
     tmp = p.with_name(p.name + ".tmp")
+    done = False
     try:
         p.parent.mkdir(parents=True, exist_ok=True)
         with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_STORED) as z:
@@ -132,8 +136,13 @@ def save_exported(path, exp, weights, meta) -> pathlib.Path:
             z.writestr("exported.bin", blob)
             z.writestr("weights.npz", buf.getvalue())
         tmp.replace(p)
+        done = True
     except OSError as e:
         raise OutputError(f"cannot write the export {p}: {e}") from e
+    finally:
+        if not done:            # any failure (disk full, a folder at --out, Ctrl-C): no half-written file stays
+            with contextlib.suppress(OSError):
+                tmp.unlink(missing_ok=True)
     return p
 
 

@@ -8,10 +8,22 @@
 
 Inputs: ``--rgb`` and ``--sparse`` (and optional ``--gt``) are single files or folders. In
 folders, frames are matched by file stem (KITTI's ``..._image_...`` / ``..._velodyne_raw_...``
-/ ``..._groundtruth_depth_...`` names are matched too). Depth files are 16-bit PNGs with
-metres = value / ``--depth_scale`` (default 256, the KITTI convention; 1000 for millimetre
-PNGs) or ``.npy`` arrays in metres; 0 = no measurement. Any image size works (the network
-pads internally); the network is compiled once per distinct frame size.
+/ ``..._groundtruth_depth_...`` names are matched too), with the folder dataset's rule
+(:class:`prjax.data.folder.DepthFiles`): two depth files for one frame (``f0.png`` and
+``f0.npy``) are an error naming both. Depth files are 16-bit PNGs with metres = value /
+``--depth_scale`` (default 256, the KITTI convention; 1000 for millimetre PNGs) or ``.npy``
+arrays in metres; 0 = no measurement. NaN / inf in a ``.npy`` read as 0 too: one
+``warning:`` line on stderr counts them, and ``predictions.json`` per frame
+(``sparse_nonfinite``, ``gt_nonfinite``). Any image size works (the network pads internally);
+the network is compiled once per distinct frame size.
+
+Scale check (:mod:`prjax.data.units`, the rules in full): a wrong ``--depth_scale`` is caught
+where the evidence allows. With ``--gt``, sparse points and ground truth must agree where both
+exist (median ratio within 1.5x; millimetres read with 256 give 3.91): an error otherwise,
+naming the scale that fits. A depth PNG whose median point lies beyond 80 m is an error
+(millimetres: ``--depth_scale 1000``). Without ground truth, sparse PNGs that look like
+millimetres read with 256 (median >= 5 m while nothing lies beyond 12 m as millimetres, or a
+median of 40-80 m) give one ``warning:`` line on stderr, also with ``--quiet``.
 
 Outputs in ``--out``, per frame (named by the RGB file's stem):
 
@@ -21,7 +33,8 @@ Outputs in ``--out``, per frame (named by the RGB file's stem):
                        and ground truth + error map when ``--gt`` is given;
 * ``predictions.json`` per-frame sizes, seconds and (with ``--gt``) RMSE / MAE of the network and
                        of the learning-free baselines (linear interpolation, classical fill,
-                       nearest neighbour, mean sparse depth) on the same frame.
+                       nearest neighbour, mean sparse depth) on the same frame, NaN / inf
+                       input pixels read as 0; ``files``: every file predict wrote in ``--out``.
 
 ``--min_confidence C`` (PR-Net only, 0 <= C <= 1): pixels whose confidence (PR-Net's maximum
 softmax probability over the depth planes, eq. 7) is below C are left invalid (0) in the 16-bit
@@ -34,13 +47,24 @@ ranks the errors is measured by :mod:`prjax.robustness` (sparsification curves, 
 16-bit PNG per input, named like the **sparse** input file (``velodyne_raw``), directly
 in ``--out`` (zip the folder's contents to submit).
 
-Bad input (missing file, RGB and sparse of different sizes, an all-zero sparse map, a
-checkpoint that does not fit its config) raises a :class:`~prjax.errors.PRJaxError`; the
-command line (:mod:`prjax.tools.predict`) prints it and exits with status 2.
+The output folder (:func:`check_out_dir`, before the network is loaded): ``--out`` must not hold
+any input file (rgb, sparse, gt; a link to one counts): refused, whatever the options. A file
+there that predict would replace but did not write is refused too, unless ``--overwrite``.
+Predict knows its own files by two marks: ``predictions.json`` lists (``"files"``) everything
+it wrote in the folder (written before the first output, carried over from earlier runs), and
+every PNG it writes carries the tEXt chunk ``Software: prjax predict`` (ignored by image
+readers; the KITTI layout has no predictions.json). Re-running into an earlier output folder
+needs no ``--overwrite``.
+
+Bad input (missing file, RGB and sparse of different sizes, an all-zero sparse map, a wrong
+depth scale, an output folder that holds inputs, a checkpoint that does not fit its config)
+raises a :class:`~prjax.errors.PRJaxError`; the command line (:mod:`prjax.tools.predict`)
+prints it and exits with status 2.
 """
 from __future__ import annotations
 
 import json
+import os
 import pathlib
 import sys
 import time
@@ -50,24 +74,19 @@ import numpy as np
 
 from prjax import baselines as bl
 from prjax import viz
-from prjax.data.folder import load_frame
+from prjax.data import units
+from prjax.data.folder import DepthFiles, load_frame
 from prjax.data.io import IMAGE_EXTS
 from prjax.errors import DataError, OutputError, UsageError
 from prjax.model import inference_fn
 from prjax.paths import absolute
 
-__all__ = ["check_min_confidence", "match_frames", "predict_frames"]
+__all__ = ["check_min_confidence", "check_out_dir", "load_user_frames", "match_frames", "output_names",
+           "predict_frames"]
 
-DEPTH_EXTS = (".png", ".npy")
+PREDICTIONS_FILE = "predictions.json"
+PNG_MARK = {"Software": "prjax predict"}     # tEXt chunk in every PNG predict writes
 _WARM: dict[int, set] = {}   # frame sizes each cached inference function has been compiled for
-
-
-def _key(stem: str) -> str:
-    """Stem with the KITTI folder infix removed, so image / velodyne_raw / groundtruth names match."""
-    for tag in ("_groundtruth_depth_", "_velodyne_raw_", "_image_"):
-        if tag in stem:
-            return stem.replace(tag, "_", 1)
-    return stem
 
 
 def _list(folder: pathlib.Path, exts) -> list[pathlib.Path]:
@@ -75,7 +94,8 @@ def _list(folder: pathlib.Path, exts) -> list[pathlib.Path]:
 
 
 def match_frames(rgb, sparse, gt=None) -> list[tuple[pathlib.Path, pathlib.Path, pathlib.Path | None]]:
-    """(rgb, sparse, gt or None) path triples from files or folders (matched by stem)."""
+    """(rgb, sparse, gt or None) path triples from files or folders (matched by stem with
+    :class:`prjax.data.folder.DepthFiles`, the rule of the folder dataset)."""
     rgb, sparse = absolute(rgb), absolute(sparse)
     gt = None if gt is None else absolute(gt)
     for what, p in (("--rgb", rgb), ("--sparse", sparse), ("--gt", gt)):
@@ -94,26 +114,17 @@ def match_frames(rgb, sparse, gt=None) -> list[tuple[pathlib.Path, pathlib.Path,
     images = _list(rgb, IMAGE_EXTS)
     if not images:
         raise DataError(f"no images ({'/'.join(IMAGE_EXTS)}) in {rgb}")
-
-    def index(folder):
-        files = _list(folder, DEPTH_EXTS)
-        by = {}
-        for f in files:
-            by.setdefault(f.stem, f)
-            by.setdefault(_key(f.stem), f)
-        return by
-
-    sp_index = index(sparse)
-    gt_index = index(gt) if gt is not None else None
+    sp_files = DepthFiles(sparse)
+    gt_files = DepthFiles(gt) if gt is not None else None
     frames, missing = [], []
     for img in images:
-        sp = sp_index.get(img.stem) or sp_index.get(_key(img.stem))
+        sp = sp_files.find(img.stem)
         if sp is None:
             missing.append(f"no sparse depth for {img.name} in {sparse} (expected {img.stem}.png or .npy)")
             continue
         g = None
-        if gt_index is not None:
-            g = gt_index.get(img.stem) or gt_index.get(_key(img.stem))
+        if gt_files is not None:
+            g = gt_files.find(img.stem)
             if g is None:
                 missing.append(f"no ground truth for {img.name} in {gt}")
                 continue
@@ -124,15 +135,125 @@ def match_frames(rgb, sparse, gt=None) -> list[tuple[pathlib.Path, pathlib.Path,
     return frames
 
 
-def load_user_frame(rgb_path, sparse_path, gt_path=None, depth_scale: float = 256.0) -> dict:
-    """One Sample (prjax.data conventions) with clear errors for size mismatches and empty sparse maps."""
+# ------------------------------------------------------------------ the output folder
+def output_names(frames, *, kitti_submission: bool = False, panels: bool = True) -> list[list[str]]:
+    """Per frame, the file names predict writes for it in ``--out`` (the frame's name first, +".png")."""
+    out = []
+    for r, s_path, _ in frames:
+        name = pathlib.Path(s_path if kitti_submission else r).stem
+        files = [f"{name}.png"]
+        if not kitti_submission:
+            files += [f"{name}.npy"] + ([f"{name}_panel.png"] if panels else [])
+        out.append(files)
+    return out
+
+
+def _listed_files(out: pathlib.Path) -> set[str] | None:
+    """The files ``out/predictions.json`` says predict wrote (None when that file is not predict's)."""
+    try:
+        rec = json.loads((out / PREDICTIONS_FILE).read_text())
+    except (OSError, UnicodeDecodeError, ValueError):
+        return None
+    if not (isinstance(rec, dict) and isinstance(rec.get("frames"), list) and "depth_png_scale" in rec):
+        return None
+    files = rec.get("files")
+    if not isinstance(files, list):        # written before the "files" list existed: the frames' names
+        files = [f"{f['name']}{ext}" for f in rec["frames"] if isinstance(f, dict) and isinstance(f.get("name"), str)
+                 for ext in (".png", ".npy", "_panel.png")]
+    return {f for f in files if isinstance(f, str) and f and "/" not in f and "\\" not in f} | {PREDICTIONS_FILE}
+
+
+def _same_dir(a: pathlib.Path, b: pathlib.Path) -> bool:
+    return a == b or os.path.realpath(a) == os.path.realpath(b)
+
+
+def check_out_dir(frames, out_dir, *, kitti_submission: bool = False, panels: bool = True,
+                  overwrite: bool = False) -> set[str]:
+    """Refuse an output folder that holds an input file (always) or a file predict did not write that
+    it would replace (unless ``overwrite``); returns the files there that predict wrote earlier.
+
+    Predict's own files: those listed in ``predictions.json`` (``"files"``) and PNGs carrying the
+    tEXt chunk ``Software: prjax predict`` (the KITTI layout has no predictions.json).
+    """
+    out = absolute(out_dir)
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out {out} is a file: give a folder for the predictions")
+    inputs = [pathlib.Path(p) for frame in frames for p in frame if p is not None]
+    inside = [p for p in inputs if _same_dir(p.parent, out) or _same_dir(pathlib.Path(os.path.realpath(p)).parent, out)]
+    if inside:
+        more = f" and {len(inside) - 3} more" if len(inside) > 3 else ""
+        raise UsageError(f"--out {out} holds input files ({', '.join(p.name for p in inside[:3])}{more}) that the "
+                         "predictions could replace: write them to another folder (--overwrite does not lift this)")
+    if not out.is_dir():
+        return set()
+    planned = [f for files in output_names(frames, kitti_submission=kitti_submission, panels=panels) for f in files]
+    if not kitti_submission:
+        planned.append(PREDICTIONS_FILE)
+    listed = _listed_files(out) or set()
+    real_inputs = {os.path.realpath(p) for p in inputs}
+    ours, foreign = set(), []
+    try:
+        present = set(os.listdir(out))
+    except OSError as e:
+        raise OutputError(f"cannot read the output folder {out}: {e}") from e
+    for f in planned:
+        p = out / f
+        if f not in present:
+            continue
+        if os.path.realpath(p) in real_inputs:
+            raise UsageError(f"{p} is (a link to) the input file {os.path.realpath(p)}: write the predictions to "
+                             "another folder")
+        if f in listed or (f.lower().endswith(".png") and viz.png_text(p).get("Software") == PNG_MARK["Software"]):
+            ours.add(f)
+        else:
+            foreign.append(f)
+    if foreign and not overwrite:
+        more = f" and {len(foreign) - 3} more" if len(foreign) > 3 else ""
+        raise UsageError(f"--out {out} already holds {len(foreign)} file(s) that prjax predict did not write "
+                         f"({', '.join(foreign[:3])}{more}): pass --overwrite to replace them, or choose another "
+                         "folder")
+    return ours | (listed & present)
+
+
+def _write_json(path: pathlib.Path, obj) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(obj, indent=2))
+    tmp.replace(path)
+
+
+def load_user_frame(rgb_path, sparse_path, gt_path=None, depth_scale: float = 256.0,
+                    stats: dict | None = None) -> dict:
+    """One Sample (prjax.data conventions) with clear errors for size mismatches, empty sparse maps and
+    wrong units (:mod:`prjax.data.units`); ``stats``: see :func:`prjax.data.folder.load_frame`."""
     if not depth_scale > 0:
         raise UsageError(f"--depth_scale must be > 0, got {depth_scale}")
-    s = load_frame(rgb_path, sparse_path, gt_path, depth_scale=depth_scale)
+    s = load_frame(rgb_path, sparse_path, gt_path, depth_scale=depth_scale, stats=stats)
     if not (s["sparse"] > 0).any():
         raise DataError(f"the sparse depth map {sparse_path} has no valid (> 0) point: nothing to complete "
                         "(wrong file, or wrong --depth_scale?)")
     return s
+
+
+def load_user_frames(frames, depth_scale: float = 256.0) -> tuple[list[dict], list[dict]]:
+    """(samples, stats) of every frame, checked; prints to stderr one ``warning:`` line for frames that
+    look like millimetres read with a smaller scale and one for NaN / inf read as "no measurement"."""
+    samples, stats = [], []
+    for r, s_path, g in frames:
+        st: dict = {}
+        samples.append(load_user_frame(r, s_path, g, depth_scale, stats=st))
+        stats.append(st)
+    units.warn_units([st["units"] for st in stats], depth_scale)
+    bad = [(pathlib.Path(f[1]).name, st["sparse_nonfinite"]) for f, st in zip(frames, stats) if st["sparse_nonfinite"]]
+    bad_gt = sum(st["gt_nonfinite"] for st in stats)
+    if bad or bad_gt:
+        parts = []
+        if bad:
+            ex = ", ".join(f"{n}: {c}" for n, c in bad[:3]) + (", ..." if len(bad) > 3 else "")
+            parts.append(f"{sum(c for _, c in bad)} NaN/inf pixel(s) in {len(bad)} sparse .npy file(s) ({ex})")
+        if bad_gt:
+            parts.append(f"{bad_gt} NaN/inf pixel(s) in the ground truth")
+        print(f"warning: {' and '.join(parts)}, read as 0 (no measurement)", file=sys.stderr, flush=True)
+    return samples, stats
 
 
 def check_min_confidence(min_confidence, ck=None) -> float | None:
@@ -149,12 +270,15 @@ def check_min_confidence(min_confidence, ck=None) -> float | None:
 
 
 def predict_frames(ck, frames, out_dir, *, depth_scale: float = 256.0, kitti_submission: bool = False,
-                   panels: bool = True, min_confidence: float | None = None, verbose: bool = True) -> list[dict]:
+                   panels: bool = True, min_confidence: float | None = None, overwrite: bool = False,
+                   verbose: bool = True) -> list[dict]:
     """Run the network of ``ck`` (a :class:`prjax.checkpoint.Checkpoint`) on path triples, write the outputs.
 
-    Every frame is read and checked before the first prediction, so a bad frame stops the
-    run before anything is written. Returns one record per frame (also in predictions.json).
-    ``min_confidence``: see the module docstring (PR-Net only; a UsageError otherwise).
+    Every frame is read and checked before the first prediction, and the output folder too
+    (:func:`check_out_dir`: no input file in it, no file predict did not write replaced unless
+    ``overwrite``), so bad input stops the run before anything is written. Returns one record per
+    frame (also in predictions.json). ``min_confidence``: see the module docstring (PR-Net only;
+    a UsageError otherwise).
     """
     say = print if verbose else (lambda *a, **k: None)
     min_confidence = check_min_confidence(min_confidence, ck)
@@ -162,18 +286,24 @@ def predict_frames(ck, frames, out_dir, *, depth_scale: float = 256.0, kitti_sub
         raise UsageError("--min_confidence leaves pixels empty, but the KITTI benchmark expects a dense depth map "
                          "for every pixel: drop one of --min_confidence and --kitti_submission")
     out = absolute(out_dir)
-    samples = [load_user_frame(r, s, g, depth_scale) for r, s, g in frames]
-    names = [(s_path.stem if kitti_submission else r.stem) for (r, s_path, _), _s in zip(frames, samples)]
+    outputs = output_names(frames, kitti_submission=kitti_submission, panels=panels)
+    names = [files[0][:-len(".png")] for files in outputs]
     if len(set(names)) != len(names):
         dup = sorted({n for n in names if names.count(n) > 1})
         raise UsageError(f"several input frames share the output name(s) {dup[:3]}; rename them")
+    earlier = check_out_dir(frames, out, kitti_submission=kitti_submission, panels=panels, overwrite=overwrite)
+    samples, stats = load_user_frames(frames, depth_scale)
+    files = sorted(earlier | {f for fs in outputs for f in fs} | (set() if kitti_submission else {PREDICTIONS_FILE}))
+    head = {"checkpoint": str(ck.path), "step": ck.step, "depth_png_scale": 256.0, "min_confidence": min_confidence}
     try:
         out.mkdir(parents=True, exist_ok=True)
+        if not kitti_submission:      # lists this run's files before the first is written (see check_out_dir)
+            _write_json(out / PREDICTIONS_FILE, {**head, "frames": [], "files": files})
         fn = inference_fn(ck.config.model)
         is_pr = ck.name == "prnet"
         seen = _WARM.setdefault(id(fn), set())
         records = []
-        for (rgb_path, sp_path, gt_path), s, name in zip(frames, samples, names):
+        for (rgb_path, sp_path, gt_path), s, st, name in zip(frames, samples, stats, names):
             rgb = jax.numpy.asarray(s["rgb"][None])
             sparse = jax.numpy.asarray(s["sparse"][None])
             shape = tuple(s["rgb"].shape[:2])
@@ -191,7 +321,10 @@ def predict_frames(ck, frames, out_dir, *, depth_scale: float = 256.0, kitti_sub
                 raise DataError(f"the network produced non-finite depth for {rgb_path} (a broken checkpoint?)")
             rec = {"name": name, "rgb": str(rgb_path), "sparse": str(sp_path), "height": shape[0], "width": shape[1],
                    "seconds": dt, "sparse_points": int((s["sparse"] > 0).sum()),
+                   "sparse_nonfinite": st["sparse_nonfinite"],
                    "depth_min": float(depth.min()), "depth_max": float(depth.max())}
+            if gt_path is not None:
+                rec["gt_nonfinite"] = st["gt_nonfinite"]
             if depth.max() > 65535 / 256.0:
                 say(f"warning: {name}: depth up to {depth.max():.1f} m is clipped to 255.996 m in the 16-bit PNG")
             if (nonpos := int((depth <= 0).sum())):
@@ -204,7 +337,7 @@ def predict_frames(ck, frames, out_dir, *, depth_scale: float = 256.0, kitti_sub
                 keep = np.asarray(res["confidence"][0, ..., 0]) >= min_confidence
                 png_depth = np.where(keep, depth, np.float32(0))
                 rec["kept_fraction"] = float(keep.mean())
-            viz.save_depth_png16(out / f"{name}.png", png_depth)
+            viz.save_depth_png16(out / f"{name}.png", png_depth, text=PNG_MARK)
             if not kitti_submission:
                 np.save(out / f"{name}.npy", depth)
                 gt = s["gt"][..., 0] if gt_path is not None else None
@@ -221,7 +354,7 @@ def predict_frames(ck, frames, out_dir, *, depth_scale: float = 256.0, kitti_sub
                         plane_index=np.asarray(res["plane_index"][0]) if is_pr else None,
                         confidence=np.asarray(res["confidence"][0]) if is_pr else None,
                         gt=gt, num_planes=int(ck.config.model.num_planes) if is_pr else None)
-                    viz.save_png(out / f"{name}_panel.png", panel)
+                    viz.save_png(out / f"{name}_panel.png", panel, text=PNG_MARK)
             records.append(rec)
             msg = f"{name}: {shape[1]}x{shape[0]}, {rec['sparse_points']} sparse points, {dt * 1e3:.0f} ms"
             if "kept_fraction" in rec:
@@ -231,9 +364,7 @@ def predict_frames(ck, frames, out_dir, *, depth_scale: float = 256.0, kitti_sub
                         f"{rec['baselines']['linear']['rmse']:.3f} m)")
             say(msg)
         if not kitti_submission:
-            (out / "predictions.json").write_text(json.dumps(
-                {"checkpoint": str(ck.path), "step": ck.step, "depth_png_scale": 256.0,
-                 "min_confidence": min_confidence, "frames": records}, indent=2))
+            _write_json(out / PREDICTIONS_FILE, {**head, "frames": records, "files": files})
     except OSError as e:
         raise OutputError(f"cannot write the predictions in {out}: {e}") from e
     say(f"wrote {len(records)} frame(s) to {out}")

@@ -15,6 +15,8 @@ import json
 import math
 import os
 import pathlib
+import struct
+import zlib
 from typing import Iterable, Mapping, Sequence
 
 import cv2
@@ -32,6 +34,7 @@ __all__ = [
     "panel_tiles",
     "plot_curves",
     "prediction_panel",
+    "png_text",
     "save_depth_png16",
     "save_png",
     "tile_images",
@@ -357,8 +360,55 @@ def _parent(path) -> pathlib.Path:
     return p
 
 
-def save_png(path, rgb_uint8) -> pathlib.Path:
-    """Write an (H, W, 3) RGB or (H, W) grey uint8 image as PNG (RGB -> BGR for OpenCV)."""
+def _png_chunk(kind: bytes, data: bytes) -> bytes:
+    return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+
+
+def _write_png(p: pathlib.Path, a: np.ndarray, text: Mapping[str, str] | None) -> pathlib.Path:
+    """``a`` as a PNG at ``p``; ``text`` entries become tEXt chunks right after the header
+    (ancillary chunks: every PNG reader ignores them; :func:`png_text` reads them back)."""
+    if not text:
+        if not cv2.imwrite(str(p), a):
+            raise OSError(f"could not write {p}")
+        return p
+    ok, buf = cv2.imencode(".png", a)
+    if not ok:
+        raise OSError(f"could not encode {p} as PNG")
+    png = buf.tobytes()
+    if png[12:16] != b"IHDR":          # 8-byte signature, then IHDR (4 length + 4 type + 13 data + 4 CRC)
+        raise OSError(f"could not encode {p} as PNG (no IHDR chunk)")
+    chunks = b"".join(_png_chunk(b"tEXt", k.encode("latin-1") + b"\0" + v.encode("latin-1"))
+                      for k, v in text.items())
+    p.write_bytes(png[:33] + chunks + png[33:])
+    return p
+
+
+def png_text(path) -> dict[str, str]:
+    """The tEXt entries a PNG carries before its image data ({} for a file that is no readable PNG)."""
+    out: dict[str, str] = {}
+    try:
+        with open(path, "rb") as f:
+            if f.read(8) != b"\x89PNG\r\n\x1a\n":
+                return out
+            while True:
+                head = f.read(8)
+                if len(head) < 8:
+                    return out
+                length, kind = struct.unpack(">I", head[:4])[0], head[4:]
+                if kind in (b"IDAT", b"IEND") or length > 1 << 20:
+                    return out
+                data = f.read(length)
+                f.read(4)                  # CRC
+                if kind == b"tEXt" and b"\0" in data:
+                    k, v = data.split(b"\0", 1)
+                    out[k.decode("latin-1")] = v.decode("latin-1")
+    except OSError:
+        return out
+
+
+def save_png(path, rgb_uint8, text: Mapping[str, str] | None = None) -> pathlib.Path:
+    """Write an (H, W, 3) RGB or (H, W) grey uint8 image as PNG (RGB -> BGR for OpenCV);
+    ``text``: optional tEXt entries (e.g. ``{"Software": "prjax predict"}``)."""
     a = np.asarray(rgb_uint8)
     if a.dtype != np.uint8:
         raise ValueError(f"save_png expects uint8, got {a.dtype}")
@@ -366,26 +416,21 @@ def save_png(path, rgb_uint8) -> pathlib.Path:
         a = cv2.cvtColor(np.ascontiguousarray(a), cv2.COLOR_RGB2BGR)
     elif not (a.ndim == 2 or (a.ndim == 3 and a.shape[-1] == 1)):
         raise ValueError(f"save_png expects (H, W, 3) or (H, W), got {a.shape}")
-    p = _parent(path)
-    if not cv2.imwrite(str(p), a):
-        raise OSError(f"could not write {p}")
-    return p
+    return _write_png(_parent(path), a, text)
 
 
-def save_depth_png16(path, depth_m) -> pathlib.Path:
+def save_depth_png16(path, depth_m, text: Mapping[str, str] | None = None) -> pathlib.Path:
     """Write depth in metres as a KITTI 16-bit PNG: uint16 = round(m x 256), 0 = invalid.
 
     Invalid pixels (<= 0, NaN, inf) are written as 0; values are clipped to
     65535 (255.996 m). Depths below 1/512 m round to 0 and so read back invalid.
+    ``text``: optional tEXt entries, as in :func:`save_png`.
     """
     d = _as_map(depth_m, "depth_m").astype(np.float64)
     valid = _valid_depth(d)
     v = np.where(valid, np.round(np.where(valid, d, 0.0) * PNG16_SCALE), 0.0)
     v = np.clip(v, 0, 65535).astype(np.uint16)
-    p = _parent(path)
-    if not cv2.imwrite(str(p), v):
-        raise OSError(f"could not write {p}")
-    return p
+    return _write_png(_parent(path), v, text)
 
 
 # ----------------------------------------------------------------------------- curves

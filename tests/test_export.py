@@ -114,3 +114,37 @@ def test_export_bad_size(tiny_workdir, tmp_path, capsys):
     code, _, err = run_main(["--checkpoint", tiny_workdir, "--out", tmp_path / "m.jaxexport",
                              "--height", 0, "--width", 32], capsys)
     assert code == 2 and "must be positive" in err
+
+
+class _FakeExported:
+    """Stands in for a jax.export.Exported: save_exported only serialises it."""
+
+    def serialize(self):
+        return b"\0" * 1000
+
+
+def test_failed_export_leaves_no_tmp_file(tmp_path, monkeypatch):
+    from prjax.errors import OutputError
+
+    weights, meta = [np.zeros((100, 100), np.float32)], {"format": export_lib.FORMAT}
+    # --out names an existing folder: the archive is written, the final rename fails
+    (tmp_path / "m.jaxexport").mkdir()
+    (tmp_path / "m.jaxexport" / "x").write_text("x")
+    with pytest.raises(OutputError, match="cannot write the export"):
+        export_lib.save_exported(tmp_path / "m.jaxexport", _FakeExported(), weights, meta)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["m.jaxexport"]
+
+    # the disk fills up half-way through the archive, or the user presses Ctrl-C
+    real_writestr = zipfile.ZipFile.writestr
+    for exc in (OSError(28, "No space left on device"), KeyboardInterrupt()):
+        def failing_writestr(self, name, data, *a, exc=exc, **k):
+            if name == "weights.npz":
+                raise exc
+            return real_writestr(self, name, data, *a, **k)
+        monkeypatch.setattr(zipfile.ZipFile, "writestr", failing_writestr)
+        with pytest.raises((OutputError, KeyboardInterrupt)):
+            export_lib.save_exported(tmp_path / "out" / "n.jaxexport", _FakeExported(), weights, meta)
+        assert list((tmp_path / "out").iterdir()) == []
+    monkeypatch.undo()
+    p = export_lib.save_exported(tmp_path / "out" / "n.jaxexport", _FakeExported(), weights, meta)
+    assert sorted(x.name for x in p.parent.iterdir()) == ["n.jaxexport"]

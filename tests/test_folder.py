@@ -132,3 +132,19 @@ def test_bad_unreadable_image(tmp_path):
     (tmp_path / "image" / "a.png").write_bytes(b"garbage")
     with pytest.raises(DataError, match="cannot read image.*a.png"):
         FolderDataset(tmp_path).get(0)
+
+
+def test_two_depth_files_for_one_frame_are_refused(tmp_path):
+    """f0.png and f0.npy: the folder dataset and predict's matching share one rule and refuse to guess."""
+    from prjax.predict import match_frames
+
+    rgb, sp, gt, K = _frame()
+    _write(tmp_path, "f0", rgb, sp, gt)
+    _write(tmp_path, "f0", rgb, sp, None, npy=True)
+    with pytest.raises(DataError, match=r"2 depth files for frame f0 in .*sparse: f0\.npy, f0\.png; keep one"):
+        FolderDataset(tmp_path)
+    with pytest.raises(DataError, match=r"2 depth files for frame f0 in .*sparse: f0\.npy, f0\.png; keep one"):
+        match_frames(tmp_path / "image", tmp_path / "sparse", tmp_path / "gt")
+    (tmp_path / "sparse" / "f0.png").unlink()
+    assert FolderDataset(tmp_path).frames[0][1].name == "f0.npy"
+    assert match_frames(tmp_path / "image", tmp_path / "sparse")[0][1].name == "f0.npy"

@@ -287,3 +287,125 @@ def test_min_confidence_needs_a_prnet_and_no_kitti_submission(tiny_workdir, smal
     with pytest.raises(UsageError, match="KITTI benchmark"):
         predict.predict_frames(ck, frames, tmp_path / "o", min_confidence=0.5, kitti_submission=True)
     assert not (tmp_path / "o").exists()                        # nothing written
+
+
+# ------------------------------------------------------------------ the output folder: never the inputs
+def small_frames(root, n=2):
+    """n 40x50 frames (the size of ``small_frame``: one compile) as rgb/<f>.png + sparse/<f>.npy metres."""
+    from prjax.data.synthetic import render_frame
+
+    for i in range(n):
+        rgb, depth, _ = render_frame("indoor", 40, 50, seed=1, index=i)
+        write_rgb(root / "rgb" / f"f{i}.png", rgb)
+        sp = np.where(np.random.default_rng(i).random(depth.shape) < 0.1, depth, 0).astype(np.float32)
+        (root / "sparse").mkdir(parents=True, exist_ok=True)
+        np.save(root / "sparse" / f"f{i}.npy", sp)
+        write_png16(root / "sparse_png" / f"f{i}.png", sp)
+    return root
+
+
+def snapshot(folder):
+    return {p.name: p.read_bytes() for p in sorted(folder.iterdir())}
+
+
+def test_out_folder_holding_inputs_is_refused(tmp_path, capsys):
+    """Refused before the checkpoint is looked at, with or without --overwrite."""
+    root = small_frames(tmp_path / "in")
+    before = {d: snapshot(root / d) for d in ("rgb", "sparse", "sparse_png")}
+    none = tmp_path / "no_run"
+    cases = [["--rgb", root / "rgb", "--sparse", root / "sparse", "--out", root / "rgb"],
+             ["--rgb", root / "rgb", "--sparse", root / "sparse_png", "--out", root / "sparse_png",
+              "--kitti_submission"],
+             ["--rgb", root / "rgb", "--sparse", root / "sparse", "--gt", root / "sparse_png", "--out",
+              root / "sparse_png"],
+             ["--rgb", root / "rgb" / "f0.png", "--sparse", root / "sparse" / "f0.npy", "--out", root / "sparse"]]
+    for argv in cases:
+        for extra in ([], ["--overwrite"]):
+            code, _, err = run_main(["--checkpoint", none, *argv, *extra], capsys)
+            assert code == 2 and "holds input files" in err and "another folder" in err, (argv, err)
+            assert "Traceback" not in err
+    assert {d: snapshot(root / d) for d in before} == before
+    # a link to an input file counts as the input
+    (tmp_path / "o").mkdir()
+    (tmp_path / "o" / "f0.npy").symlink_to(root / "sparse" / "f0.npy")
+    with pytest.raises(predict.UsageError, match="link to\\) the input file"):
+        predict.check_out_dir(predict.match_frames(root / "rgb", root / "sparse"), tmp_path / "o", overwrite=True)
+
+
+def test_nonfinite_sparse_pixels_are_counted(tiny_workdir, tmp_path, capsys):
+    root = small_frames(tmp_path / "in")
+    sp = np.load(root / "sparse" / "f0.npy")
+    sp[0, :2] = [np.nan, np.inf]                   # NaN / inf: read as "no measurement", and counted
+    np.save(root / "sparse" / "f0.npy", sp)
+    code, _, err = run_main(["--checkpoint", tiny_workdir, "--rgb", root / "rgb", "--sparse", root / "sparse",
+                             "--out", tmp_path / "out", "--quiet"], capsys)
+    assert code == 0, err
+    assert [line for line in err.splitlines() if "NaN" in line] == [
+        "warning: 2 NaN/inf pixel(s) in 1 sparse .npy file(s) (f0.npy: 2), read as 0 (no measurement)"]
+    rec = json.loads((tmp_path / "out" / "predictions.json").read_text())
+    assert [f["sparse_nonfinite"] for f in rec["frames"]] == [2, 0]
+
+
+def test_files_prjax_did_not_write_are_kept_unless_overwrite(tiny_workdir, tmp_path, capsys):
+    root = small_frames(tmp_path / "in")
+    out = tmp_path / "out"
+    args = ["--checkpoint", tiny_workdir, "--rgb", root / "rgb", "--sparse", root / "sparse", "--out", out]
+    code, _, err = run_main(args, capsys)
+    assert code == 0, err
+    rec = json.loads((out / "predictions.json").read_text())
+    assert set(rec["files"]) == {"predictions.json", "f0.png", "f0.npy", "f0_panel.png", "f1.png", "f1.npy",
+                                 "f1_panel.png"}
+    # predict's own folder: a re-run needs no --overwrite, also one that writes only some of the frames
+    code, _, err = run_main(args, capsys)
+    assert code == 0, err
+    code, _, err = run_main(["--checkpoint", tiny_workdir, "--rgb", root / "rgb" / "f1.png", "--sparse",
+                             root / "sparse" / "f1.npy", "--out", out, "--quiet"], capsys)
+    assert code == 0, err
+    assert "f0.npy" in json.loads((out / "predictions.json").read_text())["files"]     # still known as predict's
+    code, _, err = run_main(args, capsys)
+    assert code == 0, err
+
+    # someone else's files where predict would write: refused (nothing written), then --overwrite
+    other = tmp_path / "other"
+    other.mkdir()
+    np.save(other / "f1.npy", np.ones((3, 3)))
+    (other / "predictions.json").write_text('{"mine": true}')
+    write_png16(other / "f0.png", np.ones((40, 50)))
+    before = snapshot(other)
+    args[-1] = other
+    code, _, err = run_main(args, capsys)
+    assert code == 2 and "already holds 3 file(s) that prjax predict did not write" in err, err
+    assert "f0.png" in err and "--overwrite" in err
+    assert snapshot(other) == before
+    code, _, err = run_main(args + ["--overwrite"], capsys)
+    assert code == 0, err
+    code, _, err = run_main(args, capsys)          # predict's now
+    assert code == 0, err
+
+    # the KITTI layout has no predictions.json: its PNGs carry predict's mark
+    sub = tmp_path / "submission"
+    kargs = ["--checkpoint", tiny_workdir, "--rgb", root / "rgb", "--sparse", root / "sparse_png", "--out", sub,
+             "--kitti_submission", "--quiet"]
+    for _ in range(2):
+        code, _, err = run_main(kargs, capsys)
+        assert code == 0, err
+    assert sorted(p.name for p in sub.iterdir()) == ["f0.png", "f1.png"]
+    write_png16(sub / "f1.png", np.ones((40, 50)))  # replaced by another tool's PNG
+    code, _, err = run_main(kargs, capsys)
+    assert code == 2 and "did not write (f1.png)" in err, err
+
+
+def test_an_older_predictions_json_still_marks_its_files(tmp_path):
+    """A folder written before predictions.json had its "files" list: the frames' names count."""
+    root = small_frames(tmp_path / "in")
+    out = tmp_path / "out"
+    out.mkdir()
+    for name in ("f0.png", "f0_panel.png", "f1.png"):
+        write_png16(out / name, np.ones((4, 4)))    # no tEXt mark
+    np.save(out / "f0.npy", np.ones((4, 4)))
+    (out / "predictions.json").write_text(json.dumps({"checkpoint": "x", "step": 1, "depth_png_scale": 256.0,
+                                                      "frames": [{"name": "f0"}]}))
+    frames = predict.match_frames(root / "rgb", root / "sparse")
+    with pytest.raises(predict.UsageError, match=r"already holds 1 file\(s\).*\(f1\.png\)"):
+        predict.check_out_dir(frames, out)
+    assert predict.check_out_dir(frames[:1], out) >= {"f0.png", "f0.npy", "predictions.json"}

@@ -10,10 +10,20 @@ Layout (frames matched by file stem; the first folder name found of each row is 
       K.txt | intrinsics.txt               one K for every frame (optional)
 
 Depth PNGs are 16-bit, metres = value / ``depth_scale`` (256 as KITTI; 1000 for
-millimetre PNGs); ``.npy`` files hold float metres.  0 = no measurement.  When a
-``gt`` folder exists every frame must have its ground truth; without one ``gt`` is
-all zeros (no metric can be computed, prediction still works).  Without
+millimetre PNGs); ``.npy`` files hold float metres (NaN / inf read as 0).  0 = no
+measurement.  When a ``gt`` folder exists every frame must have its ground truth; without
+one ``gt`` is all zeros (no metric can be computed, prediction still works).  Without
 intrinsics K is a placeholder: fx = fy = W, principal point at the image centre.
+
+Matching (one rule for this dataset and ``prjax.predict``, :class:`DepthFiles`): the depth
+file of an image has its stem, or its stem with KITTI's folder infix (``_image_`` /
+``_velodyne_raw_`` / ``_groundtruth_depth_``) removed on both sides; two candidates (say
+``f0.png`` and ``f0.npy``) are refused with a DataError naming both, never guessed.
+
+Units (:mod:`prjax.data.units`): every frame read is checked against its ground truth and
+for implausible depths (DataError); the dataset reads up to ``UNIT_CHECK_FRAMES`` frames,
+spread over the folder, when it is built, so a wrong ``depth_scale`` stops or warns before
+anything runs.
 
 KITTI's ``lidar_frames`` (image/, velodyne_raw/, intrinsics/) reads as such a
 folder.  ``load_frame`` reads one (rgb, sparse[, gt]) triple by file names.
@@ -26,8 +36,9 @@ import pathlib
 
 import numpy as np
 
+from prjax.data import units
 from prjax.data.io import (IMAGE_EXTS, check_same_size, crop_intrinsics, crop_offsets, make_sample,
-                           read_depth, read_intrinsics_txt, read_rgb)
+                           read_depth_counted, read_intrinsics_txt, read_rgb)
 from prjax.errors import DataError
 from prjax.paths import absolute
 
@@ -35,6 +46,37 @@ RGB_DIRS = ("image", "rgb")
 SPARSE_DIRS = ("sparse", "velodyne_raw")
 GT_DIRS = ("gt", "groundtruth", "groundtruth_depth")
 DEPTH_EXTS = (".png", ".npy")
+KITTI_INFIXES = ("_groundtruth_depth_", "_velodyne_raw_", "_image_")
+UNIT_CHECK_FRAMES = 8      # frames a FolderDataset reads when it is built (prjax.data.units)
+
+
+def frame_key(stem: str) -> str:
+    """``stem`` with KITTI's folder infix removed, so image / velodyne_raw / groundtruth names match."""
+    for tag in KITTI_INFIXES:
+        if tag in stem:
+            return stem.replace(tag, "_", 1)
+    return stem
+
+
+class DepthFiles:
+    """The depth files (.png / .npy) of one folder, found by an image's stem (see the module docstring)."""
+
+    def __init__(self, folder):
+        self.folder = pathlib.Path(folder)
+        self.by_stem: dict[str, list[pathlib.Path]] = {}
+        self.by_key: dict[str, list[pathlib.Path]] = {}
+        for f in sorted(self.folder.iterdir()):
+            if f.suffix.lower() in DEPTH_EXTS and f.is_file():
+                self.by_stem.setdefault(f.stem, []).append(f)
+                self.by_key.setdefault(frame_key(f.stem), []).append(f)
+
+    def find(self, stem: str) -> pathlib.Path | None:
+        """The one depth file of the frame ``stem`` (None when there is none; DataError when two)."""
+        found = self.by_stem.get(stem) or self.by_key.get(frame_key(stem)) or []
+        if len(found) > 1:
+            raise DataError(f"{len(found)} depth files for frame {stem} in {self.folder}: "
+                            f"{', '.join(f.name for f in found)}; keep one (prjax does not guess which you mean)")
+        return found[0] if found else None
 
 
 def default_intrinsics(height: int, width: int) -> np.ndarray:
@@ -55,17 +97,28 @@ def _crop(sample_parts, height, width, crop, name):
 
 def load_frame(rgb_path, sparse_path, gt_path=None, depth_scale: float = 256.0, K=None,
                height: int | None = None, width: int | None = None, crop: str = "center",
-               name: str | None = None) -> dict:
+               name: str | None = None, stats: dict | None = None) -> dict:
     """One Sample from files: RGB image, sparse depth (16-bit PNG / depth_scale or .npy metres),
-    optional ground truth, optional K (3x3 array or a path to a 9-number text file)."""
+    optional ground truth, optional K (3x3 array or a path to a 9-number text file).
+
+    The depth maps pass the unit checks of :func:`prjax.data.units.check_frame` (DataError).
+    ``stats``, when given, receives ``sparse_nonfinite`` / ``gt_nonfinite`` (NaN / inf pixels
+    of a .npy, read as 0) and ``units`` (:func:`prjax.data.units.frame_evidence`, None = fine).
+    """
     rgb = read_rgb(rgb_path)
-    sparse = read_depth(sparse_path, depth_scale)
+    sparse, sparse_nonfinite = read_depth_counted(sparse_path, depth_scale)
     check_same_size(rgb, sparse, "sparse depth", sparse_path)
+    gt_nonfinite = 0
     if gt_path is not None:
-        gt = read_depth(gt_path, depth_scale)
+        gt, gt_nonfinite = read_depth_counted(gt_path, depth_scale)
         check_same_size(rgb, gt, "ground truth", gt_path)
+        units.check_frame(sparse, gt, sparse_path=sparse_path, gt_path=gt_path, scale=depth_scale)
     else:
+        units.check_frame(sparse, None, sparse_path=sparse_path, scale=depth_scale)
         gt = np.zeros_like(sparse)
+    if stats is not None:
+        stats.update(sparse_nonfinite=sparse_nonfinite, gt_nonfinite=gt_nonfinite,
+                     units=units.frame_evidence(sparse, sparse_path, depth_scale))
     if K is None:
         K = default_intrinsics(*rgb.shape[:2])
     elif isinstance(K, (str, pathlib.Path)):
@@ -91,11 +144,32 @@ def _find(folder: pathlib.Path, stem: str, exts) -> pathlib.Path | None:
     return None
 
 
+def check_units(frames, depth_scale: float = 256.0, max_frames: int = UNIT_CHECK_FRAMES) -> None:
+    """Read up to ``max_frames`` (rgb, sparse, gt) triples spread over ``frames`` and apply the unit
+    rules of :mod:`prjax.data.units`: DataError when one frame is clearly wrong, one warning line
+    on stderr when some look like millimetres read with a smaller scale."""
+    if not frames:
+        return
+    idx = sorted({int(i) for i in np.round(np.linspace(0, len(frames) - 1, min(max_frames, len(frames))))})
+    evidence = []
+    for i in idx:
+        rgb, sp, gt = frames[i][:3]
+        st: dict = {}
+        load_frame(rgb, sp, gt, depth_scale, K=np.eye(3), stats=st)
+        evidence.append(st["units"])
+    units.warn_units(evidence, depth_scale)
+
+
 class FolderDataset:
-    """Frames of a folder (see the module docstring); dataset protocol len / get(index, epoch)."""
+    """Frames of a folder (see the module docstring); dataset protocol len / get(index, epoch).
+
+    ``check_depth_units``: read a few frames now for the unit rules (:func:`check_units`); every
+    frame read later still gets the per-frame checks of :func:`load_frame`.
+    """
 
     def __init__(self, path, depth_scale: float = 256.0, height: int | None = None, width: int | None = None,
-                 crop: str = "center", K=None, max_samples: int = 0, require_gt: bool = False):
+                 crop: str = "center", K=None, max_samples: int = 0, require_gt: bool = False,
+                 check_depth_units: bool = True):
         self.root = absolute(path)
         if not self.root.is_dir():
             raise DataError(f"folder not found: {self.root}")
@@ -113,14 +187,16 @@ class FolderDataset:
         if not images:
             raise DataError(f"empty folder: no images ({'/'.join(IMAGE_EXTS)}) in {rgb_dir}")
         self.frames = []
+        sparse_files = DepthFiles(sparse_dir)
+        gt_files = DepthFiles(gt_dir) if gt_dir is not None else None
         for img in images:
-            sp = _find(sparse_dir, img.stem, DEPTH_EXTS)
+            sp = sparse_files.find(img.stem)
             if sp is None:
                 raise DataError(f"no sparse depth for {img.name}: expected {sparse_dir / (img.stem + '.png')} "
                                 f"or .npy")
             gt = None
-            if gt_dir is not None:
-                gt = _find(gt_dir, img.stem, DEPTH_EXTS)
+            if gt_files is not None:
+                gt = gt_files.find(img.stem)
                 if gt is None:
                     raise DataError(f"no ground truth for {img.name}: expected {gt_dir / (img.stem + '.png')} "
                                     f"or .npy")
@@ -132,6 +208,8 @@ class FolderDataset:
         self.height, self.width, self.crop = height, width, crop
         self.K = None if K is None else np.asarray(K, np.float32)
         self.has_gt = gt_dir is not None
+        if check_depth_units:
+            check_units(self.frames, self.depth_scale)
 
     def __len__(self) -> int:
         return len(self.frames)

@@ -24,7 +24,8 @@ PathLike = str | os.PathLike
 
 IMAGE_EXTS = (".png", ".jpg", ".jpeg", ".ppm", ".bmp")
 
-# Decoded depth above this many metres means a wrong unit / scale (mm as m).
+# Decoded depth above this many metres means a wrong unit / scale (mm as m). A 16-bit PNG read with
+# a scale >= 219 never gets there (65535 / 256 = 256 m): prjax.data.units has the checks that fire then.
 MAX_PLAUSIBLE_DEPTH = 300.0
 # Median valid depth above this (metres) means millimetres (NYU, .npy inputs).
 MAX_PLAUSIBLE_MEDIAN = 200.0
@@ -92,7 +93,12 @@ def read_depth_png(path: PathLike, scale: float = 256.0, *,
 
 
 def read_depth_npy(path: PathLike) -> np.ndarray:
-    """A .npy depth map in metres, (H, W) or (H, W, 1), as (H, W) float32."""
+    """A .npy depth map in metres, (H, W) or (H, W, 1), as (H, W) float32; NaN / inf read as 0
+    (no measurement; :func:`read_depth_counted` says how many there were)."""
+    return _read_depth_npy(path)[0]
+
+
+def _read_depth_npy(path: PathLike) -> tuple[np.ndarray, int]:
     p = _require_file(path)
     try:
         d = np.load(p, allow_pickle=False)
@@ -102,15 +108,22 @@ def read_depth_npy(path: PathLike) -> np.ndarray:
         d = d[:, :, 0]
     if d.ndim != 2:
         raise DataError(f".npy depth must be (H, W), got shape {d.shape}: {p}")
-    d = np.nan_to_num(d.astype(np.float32), nan=0.0, posinf=0.0, neginf=0.0)
-    return check_metres(d, p)
+    d = d.astype(np.float32)
+    nonfinite = int(d.size - np.count_nonzero(np.isfinite(d)))
+    d = np.nan_to_num(d, nan=0.0, posinf=0.0, neginf=0.0)
+    return check_metres(d, p), nonfinite
 
 
 def read_depth(path: PathLike, scale: float = 256.0) -> np.ndarray:
     """Depth from a 16-bit PNG (value / scale) or a .npy in metres."""
+    return read_depth_counted(path, scale)[0]
+
+
+def read_depth_counted(path: PathLike, scale: float = 256.0) -> tuple[np.ndarray, int]:
+    """(:func:`read_depth`, the number of NaN / inf pixels read as 0); a PNG has none."""
     if str(path).lower().endswith(".npy"):
-        return read_depth_npy(path)
-    return read_depth_png(path, scale)
+        return _read_depth_npy(path)
+    return read_depth_png(path, scale), 0
 
 
 def read_intrinsics_txt(path: PathLike) -> np.ndarray:

@@ -6,6 +6,8 @@
     python -m prjax.predict --checkpoint runs/kitti --rgb test/image --sparse test/velodyne_raw \\
         --out submission/ --kitti_submission
     python -m prjax.predict --checkpoint runs/nyu --rgb rgb/ --sparse sparse/ --out pred/ --min_confidence 0.5
+    python -m prjax.predict --checkpoint runs/nyu --rgb rgb/ --sparse sparse/ --depth_scale 1000 --out pred/ \\
+        --overwrite                     # millimetre PNGs; replace files in pred/ that prjax did not write
 
 Inputs, outputs and formats: :mod:`prjax.predict`.
 """
@@ -15,7 +17,7 @@ import sys
 from typing import Sequence
 
 from prjax import cli
-from prjax.predict import check_min_confidence, match_frames, predict_frames
+from prjax.predict import check_min_confidence, check_out_dir, match_frames, predict_frames
 
 
 def build_parser():
@@ -30,6 +32,9 @@ def build_parser():
     p.add_argument("--out", type=cli.path, required=True, help="output folder")
     p.add_argument("--kitti_submission", action="store_true",
                    help="only 16-bit PNGs named like the sparse inputs (KITTI benchmark layout)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace files in --out that prjax predict did not write (it never writes into a folder "
+                        "that holds an input file)")
     p.add_argument("--no_panels", action="store_true", help="skip the colourised panels")
     p.add_argument("--min_confidence", type=float, default=None, metavar="C",
                    help="PR-Net only: leave pixels with confidence (max softmax probability) < C invalid (0) in "
@@ -41,9 +46,12 @@ def build_parser():
 def _main(args, overrides) -> int:
     check_min_confidence(args.min_confidence)        # the range before any file is read
     frames = match_frames(args.rgb, args.sparse, args.gt)
+    check_out_dir(frames, args.out, kitti_submission=args.kitti_submission, panels=not args.no_panels,
+                  overwrite=args.overwrite)                 # before the network is loaded
     ck = cli.load_network(args, overrides)
     predict_frames(ck, frames, args.out, depth_scale=args.depth_scale, kitti_submission=args.kitti_submission,
-                   panels=not args.no_panels, min_confidence=args.min_confidence, verbose=not args.quiet)
+                   panels=not args.no_panels, min_confidence=args.min_confidence, overwrite=args.overwrite,
+                   verbose=not args.quiet)
     return 0
 
 
