@@ -3,6 +3,7 @@
 Everything about the files of a run lives here (docs/design.md). Layout of a work directory::
 
     workdir/config.json          the run's config (checked on resume, used to rebuild the network)
+    workdir/config_changes.jsonl the fields a resumed run changed, with the step it resumed from
     workdir/checkpoints/<step>/  the last ``keep`` checkpoints (periodic + epoch end)
     workdir/best/<step>/         the one checkpoint with the lowest validation RMSE
 
@@ -36,11 +37,13 @@ the Flax module and its variables, checked against the network the config descri
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import logging
 import math
 import os
 import pathlib
+import sys
 import warnings
 from typing import Any, Sequence
 
@@ -51,7 +54,8 @@ from jax.experimental import multihost_utils
 
 from prjax import model as model_lib
 from prjax.config import apply_overrides, config_from_dict, config_to_dict, load_config_file
-from prjax.errors import CheckpointError, CheckpointSaveError, ConfigError, IncompatibleCheckpointError, OutputError
+from prjax.errors import (CheckpointError, CheckpointSaveError, ConfigError, IncompatibleCheckpointError, OutputError,
+                          PRJaxWarning)
 from prjax.paths import absolute
 
 log = logging.getLogger("prjax.checkpoint")
@@ -64,15 +68,39 @@ PRETRAINED_DIR = pathlib.Path(__file__).resolve().parents[1] / "pretrained"
 # config.model fields that may differ between a checkpoint and the resuming run or the
 # evaluating config (they do not change the parameters or what the outputs mean).
 COMPATIBLE_MODEL_FIELDS = ("dtype",)
+# Fields a resumed run may not change: the saved data-iterator position counts batches of this
+# size in the order this seed draws (other changes are allowed and recorded with their step).
+RESUME_FIXED_FIELDS = ("batch_size", "seed")
+CONFIG_CHANGES_FILE = "config_changes.jsonl"
 
 
-class CheckpointWarning(UserWarning):
+class CheckpointWarning(PRJaxWarning):
     """A checkpoint could not be restored and was skipped."""
 
 
 def _warn(msg: str) -> None:
-    log.warning(msg)
+    """One warning per skipped checkpoint (the command lines print it as one line: prjax.cli)."""
+    log.debug(msg)
     warnings.warn(msg, CheckpointWarning, stacklevel=3)
+
+
+def _closed_loop_filter(previous):
+    def hook(unraisable):
+        e = unraisable.exc_value
+        if isinstance(e, RuntimeError) and str(e) == "Event loop is closed":
+            log.debug("dropped an orbax/tensorstore report after a failed read: %r", e)
+            return
+        previous(unraisable)
+    hook.prjax_closed_loop_filter = True
+    return hook
+
+
+def _quiet_failed_reads() -> None:
+    """After a failed read, tensorstore callbacks still pending post to the asyncio loop orbax already
+    closed; Python reports each as an unraisable ``RuntimeError: Event loop is closed`` traceback
+    (hundreds while a resume skips checkpoints). Those reports are noise; drop only them."""
+    if not getattr(sys.unraisablehook, "prjax_closed_loop_filter", False):
+        sys.unraisablehook = _closed_loop_filter(sys.unraisablehook)
 
 
 # ============================================================================ checks
@@ -100,6 +128,50 @@ def check_tree(got, expected, where: str, hint: str = "") -> None:
         a = np.asarray(x)
         if np.issubdtype(a.dtype, np.floating) and not np.isfinite(a).all():
             raise CheckpointError(f"{where}: {k} holds non-finite values")
+
+
+# ============================================================================ integrity
+CHECKSUM_KEY = "sha256"    # a leaf of every saved state tree: the SHA-256 of all the other leaves
+
+
+def tree_checksum(tree) -> np.ndarray:
+    """SHA-256 (32 uint8) of a tree's leaves in path order: path, dtype, shape and bytes of each
+    (the :data:`CHECKSUM_KEY` leaf itself excluded)."""
+    h = hashlib.sha256()
+    leaves = sorted((_path_str(p), x) for p, x in jax.tree_util.tree_leaves_with_path(tree))
+    for path, x in leaves:
+        if path == CHECKSUM_KEY:
+            continue
+        a = np.ascontiguousarray(np.asarray(x))
+        h.update(f"{path}|{a.dtype.str}|{a.shape}|".encode())
+        h.update(a.tobytes())
+    return np.frombuffer(h.digest(), np.uint8).copy()
+
+
+def _json_checksum(data: dict) -> str:
+    rest = {k: v for k, v in data.items() if k != CHECKSUM_KEY}
+    return hashlib.sha256(json.dumps(rest, sort_keys=True).encode()).hexdigest()
+
+
+def with_checksum(tree: dict, json_item: bool = False) -> dict:
+    """``tree`` plus its SHA-256 under :data:`CHECKSUM_KEY`, written at save time: of the arrays
+    (:func:`tree_checksum`) of a state tree, or (``json_item``) of the JSON text of a data item."""
+    return {**tree, CHECKSUM_KEY: _json_checksum(tree) if json_item else tree_checksum(tree)}
+
+
+def verify_checksum(tree: dict, where: str, json_item: bool = False) -> dict:
+    """``tree`` without its checksum; :class:`CheckpointError` when it does not match the contents (a bit
+    flip, a truncated or partly overwritten file). Trees saved before prjax wrote checksums pass unchecked."""
+    tree = dict(tree)
+    saved = tree.pop(CHECKSUM_KEY, None)
+    if saved is None:
+        return tree
+    ok = (saved == _json_checksum(tree) if json_item
+          else np.array_equal(np.asarray(saved, np.uint8).ravel(), tree_checksum(tree)))
+    if not ok:
+        raise CheckpointError(f"{where} is corrupt: its {'data item' if json_item else 'arrays'} do not match "
+                              "the SHA-256 checksum written when it was saved")
+    return tree
 
 
 # ============================================================================ saving errors
@@ -202,7 +274,8 @@ class Checkpoints:
             return
         self._pending.append(int(step))
         self._guard("save a checkpoint", self.latest.save, int(step), args=ocp.args.Composite(
-            state=ocp.args.StandardSave(_host_copy(state_dict)), data=ocp.args.JsonSave(dict(data))))
+            state=ocp.args.StandardSave(with_checksum(_host_copy(state_dict))),
+            data=ocp.args.JsonSave(with_checksum(dict(data), json_item=True))))
 
     def best_rmse(self) -> float:
         step = self.best.best_step()
@@ -219,7 +292,8 @@ class Checkpoints:
             return False
         self._pending.append(int(step))
         self._guard("save the best checkpoint", self.best.save, int(step), args=ocp.args.Composite(
-            state=ocp.args.StandardSave(_host_copy(state_dict)), data=ocp.args.JsonSave(dict(data))),
+            state=ocp.args.StandardSave(with_checksum(_host_copy(state_dict))),
+            data=ocp.args.JsonSave(with_checksum(dict(data), json_item=True))),
             metrics={"rmse": float(rmse)})
         return True
 
@@ -240,15 +314,17 @@ class Checkpoints:
         a :class:`CheckpointWarning`.
         """
         mngr = self.latest if manager is None else manager
+        _quiet_failed_reads()
         mngr.reload()
         for step in sorted(mngr.all_steps(), reverse=True):
             where = f"checkpoint {mngr.directory}/{step}"
             try:
                 r = mngr.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore(),
                                                                data=ocp.args.JsonRestore()))
-                state, data = r.state, r.data
-                if not isinstance(data, dict):
+                if not isinstance(r.data, dict):
                     raise ValueError(f"{where}: data item is not a JSON object")
+                state = verify_checksum(r.state, where)
+                data = verify_checksum(r.data, where, json_item=True)
                 check_tree(state, template_state_dict, where)
             except Exception as e:  # noqa: BLE001 -- any failure means "try the previous one"
                 moved = self._quarantine(mngr, step)
@@ -360,7 +436,26 @@ def check_resume_compatible(workdir, config) -> dict:
         raise IncompatibleCheckpointError(
             f"cannot resume from {workdir}: its checkpoints were trained with a different model "
             f"config:\n{lines}\nUse a new --workdir, or the same model settings.")
-    return config_differences(old, new)
+    diffs = config_differences(old, new)
+    fixed = {k: v for k, v in diffs.items() if k in RESUME_FIXED_FIELDS}
+    if fixed:
+        lines = ", ".join(f"{k} {a!r} -> {b!r}" for k, (a, b) in fixed.items())
+        raise IncompatibleCheckpointError(
+            f"cannot resume {workdir} with {lines}: the saved data position depends on "
+            f"{' and '.join(RESUME_FIXED_FIELDS)}. Use a new --workdir, or the run's values.")
+    return diffs
+
+
+def record_config_changes(workdir, step: int, diffs: dict) -> pathlib.Path:
+    """Append ``{"step", "changes": {field: [old, new]}}`` to the work directory's
+    ``config_changes.jsonl`` (config.json then holds the newest values; this file says from when)."""
+    p = absolute(workdir) / CONFIG_CHANGES_FILE
+    try:
+        with open(p, "a") as f:
+            f.write(json.dumps({"step": int(step), "changes": {k: list(v) for k, v in diffs.items()}}) + "\n")
+    except OSError as e:
+        raise OutputError(f"cannot write {p} in the work directory: {e}") from e
+    return p
 
 
 # ============================================================================ inference side
@@ -447,20 +542,21 @@ def save_inference_checkpoint(ck: "Checkpoint", out) -> pathlib.Path:
         tree["batch_stats"] = jax.device_get(ck.variables["batch_stats"])
     try:
         with ocp.StandardCheckpointer() as c:
-            c.save(step_dir / "state", tree)
+            c.save(step_dir / "state", with_checksum(tree))
     except Exception as e:  # noqa: BLE001 -- orbax raises many kinds
         raise OutputError(f"cannot write the checkpoint {step_dir}: {_cause(e)}") from e
     return out
 
 
 def _restore_state(step_dir: pathlib.Path) -> dict:
+    _quiet_failed_reads()
     try:
         state = ocp.StandardCheckpointer().restore(step_dir / "state")
     except Exception as e:  # noqa: BLE001 -- orbax raises many kinds; all mean "unreadable"
         raise CheckpointError(f"cannot read checkpoint {step_dir}: {type(e).__name__}: {str(e)[:300]}") from e
     if not isinstance(state, dict) or "params" not in state:
         raise CheckpointError(f"checkpoint {step_dir} holds no network parameters ('params')")
-    return state
+    return verify_checksum(state, f"checkpoint {step_dir}")
 
 
 def abstract_variables(model, model_config, h: int = 32, w: int = 32):

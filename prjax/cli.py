@@ -7,7 +7,8 @@
 * paths: every path argument is made absolute where it comes in (``type=path``), so
   a command works from any directory with relative paths;
 * errors: :func:`run` prints a :class:`~prjax.errors.PRJaxError` as one line on stderr
-  and returns exit status 2; any other exception is a bug and keeps its traceback.
+  and returns exit status 2 (:class:`~prjax.errors.Interrupted`: 128 + the signal; a bare Ctrl-C:
+  "interrupted" and 130); any other exception is a bug and keeps its traceback.
   ``--traceback`` shows the trace of a PRJaxError too.
 
 The commands themselves live in :mod:`prjax.tools` (console scripts ``prjax-train``,
@@ -17,12 +18,14 @@ The commands themselves live in :mod:`prjax.tools` (console scripts ``prjax-trai
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
+import warnings
 from typing import Callable, Sequence
 
 import prjax
 from prjax import checkpoint as ckpt_lib
-from prjax.errors import EXIT_USER_ERROR, PRJaxError, UsageError
+from prjax.errors import EXIT_USER_ERROR, PRJaxError, PRJaxWarning, UsageError
 from prjax.paths import absolute
 
 OVERRIDE_PREFIX = "--config."
@@ -78,6 +81,23 @@ def load_network(args, overrides: Sequence[str]) -> ckpt_lib.Checkpoint:
     return ckpt_lib.load_for_inference(args.checkpoint, args.config, overrides, args.which)
 
 
+@contextlib.contextmanager
+def one_line_warnings():
+    """Within: a :class:`~prjax.errors.PRJaxWarning` prints as ``warning: <message>`` (one line, no source)."""
+    previous = warnings.formatwarning
+
+    def fmt(message, category, filename, lineno, line=None):
+        if issubclass(category, PRJaxWarning):
+            return f"warning: {message}\n"
+        return previous(message, category, filename, lineno, line)
+
+    warnings.formatwarning = fmt
+    try:
+        yield
+    finally:
+        warnings.formatwarning = previous
+
+
 def run(body: Callable[[argparse.Namespace, list[str]], int | None], p: argparse.ArgumentParser,
         argv: Sequence[str] | None = None) -> int:
     """Parse ``argv`` with ``p`` (overrides split off), run ``body(args, overrides)``; user errors -> exit 2."""
@@ -87,9 +107,15 @@ def run(body: Callable[[argparse.Namespace, list[str]], int | None], p: argparse
         rest, overrides = split_overrides(argv)
         args = p.parse_args(rest)
         prjax.enable_compilation_cache()
-        return int(body(args, overrides) or 0)
+        with one_line_warnings():
+            return int(body(args, overrides) or 0)
     except PRJaxError as e:
         if traceback:
             raise
         print(f"error: {e}", file=sys.stderr)
-        return EXIT_USER_ERROR
+        return getattr(e, "exit_code", EXIT_USER_ERROR)
+    except KeyboardInterrupt:
+        if traceback:
+            raise
+        print("interrupted", file=sys.stderr)
+        return 130

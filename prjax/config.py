@@ -14,6 +14,7 @@ This module also owns what is done *to* a config: loading a config file,
 applied by ``ConfigDict.update_from_flattened_dict``), the JSON form saved in a
 work directory and read back, and :func:`validate_config`.
 """
+import difflib
 import importlib.util
 import json
 import os
@@ -187,6 +188,30 @@ _PARSERS = {bool: absl_flags.BooleanParser(), int: absl_flags.IntegerParser(), f
             str: absl_flags.ArgumentParser(), tuple: tuple_parser.TupleParser()}
 
 
+def field_names(cfg, prefix: str = "") -> list[str]:
+    """The dotted names of every leaf field of ``cfg`` (``model.num_planes``, ...)."""
+    names = []
+    for k, v in cfg.items():
+        if isinstance(v, ml_collections.ConfigDict):
+            names += field_names(v, f"{prefix}{k}.")
+        else:
+            names.append(prefix + k)
+    return names
+
+
+def _closest(key: str, cfg) -> str:
+    """'; did you mean ...?' with the closest valid field names (whole name, then the last part)."""
+    names = field_names(cfg)
+    close = difflib.get_close_matches(key, names, n=3, cutoff=0.6)
+    if not close:     # a right last part under the wrong group, e.g. optim.learning_rate -> optim.lr
+        group, _, leaf = key.rpartition(".")
+        last = {n.rpartition(".")[2]: n for n in names if n.startswith(group + ".") or not group}
+        close = [last[m] for m in difflib.get_close_matches(leaf, list(last), n=3, cutoff=0.5)]
+    if not close:
+        close = difflib.get_close_matches(key, names, n=3, cutoff=0.0)
+    return f"; did you mean {' or '.join(close)}?" if close else ""
+
+
 def apply_overrides(cfg, overrides: Sequence[str]):
     """Apply ``field.sub=value`` overrides (from ``--config.field.sub=value``) to ``cfg`` in place.
 
@@ -201,7 +226,7 @@ def apply_overrides(cfg, overrides: Sequence[str]):
         try:
             kind = config_path.get_type(key, cfg)
         except (KeyError, AttributeError, IndexError):
-            raise ConfigError(f"unknown config field {key!r} (in --config.{item})") from None
+            raise ConfigError(f"unknown config field {key!r} (in --config.{item}){_closest(key, cfg)}") from None
         parser = _PARSERS.get(kind)
         if parser is None:
             raise ConfigError(f"--config.{key}: fields of type {kind.__name__} cannot be set on the command line")

@@ -49,3 +49,15 @@ class CheckpointSaveError(OutputError):
 
 class NonFiniteLossError(PRJaxError, FloatingPointError):
     """The training loss became NaN/inf; the run stopped without saving that state."""
+
+
+class Interrupted(PRJaxError):
+    """Training stopped by SIGINT / SIGTERM after a finished step, which was saved; exit status 128 + signal."""
+
+    def __init__(self, message: str, exit_code: int = 130):
+        super().__init__(message)
+        self.exit_code = exit_code
+
+
+class PRJaxWarning(UserWarning):
+    """Base class of prjax's warnings (e.g. a skipped checkpoint); the command lines print each as one line."""

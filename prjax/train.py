@@ -49,7 +49,9 @@ import json
 import logging
 import math
 import os
+import signal
 import sys
+import threading
 import time
 from typing import Any
 
@@ -70,7 +72,7 @@ from prjax import model as model_lib
 from prjax import pr, viz
 from prjax.config import config_to_dict, validate_config
 from prjax.data import pipeline
-from prjax.errors import ConfigError, DataError, NonFiniteLossError, OutputError
+from prjax.errors import ConfigError, DataError, Interrupted, NonFiniteLossError, OutputError
 from prjax.paths import absolute
 
 log = logging.getLogger("prjax.train")
@@ -598,6 +600,33 @@ def train_and_evaluate(config: ml_collections.ConfigDict, workdir) -> dict:
     return run.summary()
 
 
+class _StopSignals:
+    """While active: SIGINT (Ctrl-C) and SIGTERM (what schedulers send) only record the signal, so the
+    loop finishes the current step, saves it and stops (:meth:`Run.stop`). A second signal stops at
+    once with ``KeyboardInterrupt`` and saves nothing (the last checkpoint stays). Outside the main
+    thread (signals cannot be caught there) it does nothing."""
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self):
+        self.signum: int | None = None
+        self._previous: dict = {}
+
+    def _handle(self, signum, frame) -> None:
+        if self.signum is not None:
+            raise KeyboardInterrupt
+        self.signum = int(signum)
+
+    def __enter__(self) -> "_StopSignals":
+        if threading.current_thread() is threading.main_thread():
+            self._previous = {s: signal.signal(s, self._handle) for s in self.SIGNALS}
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for s, h in self._previous.items():
+            signal.signal(s, h)
+
+
 @dataclasses.dataclass
 class _Window:
     """Metrics of the steps since the last log: device arrays not yet fetched, host values fetched."""
@@ -631,12 +660,13 @@ class Run:
             raise OutputError(f"cannot create the work directory {workdir}: {e}") from e
         self.ckpts = ckpt_lib.Checkpoints(workdir, keep=config.keep_checkpoints, primary=self.primary)
         resuming = self.ckpts.latest_step() is not None
+        changes = {}
         if resuming:
             diffs = ckpt_lib.check_resume_compatible(workdir, config)
-            other = {k: v for k, v in diffs.items() if not k.startswith(("model.", "distributed."))}
-            if other:
+            changes = {k: v for k, v in diffs.items() if not k.startswith("distributed.")}
+            if changes:
                 self.say("resuming with config changes: "
-                         + ", ".join(f"{k}: {a!r} -> {b!r}" for k, (a, b) in other.items()))
+                         + ", ".join(f"{k}: {a!r} -> {b!r}" for k, (a, b) in changes.items()))
         if self.primary:
             ckpt_lib.save_config(workdir, config)
         self.val_shape = tuple(np.shape(val_ds.get(0)["rgb"])[:2])   # KITTI validates on taller crops
@@ -665,6 +695,8 @@ class Run:
                 self.resumed_from = self.start_step
                 self.say(f"resumed from {workdir}/checkpoints/{self.start_step} "
                          f"(epoch {self.start_step // self.steps_per_epoch})")
+                if changes and self.primary:
+                    ckpt_lib.record_config_changes(workdir, self.start_step, changes)
             else:
                 self.say(f"no readable checkpoint in {workdir}/checkpoints; starting from scratch")
         self.best_rmse = min(self.best_rmse, self.ckpts.best_rmse())
@@ -687,6 +719,8 @@ class Run:
 
     # ------------------------------------------------------------------ the loop
     def loop(self) -> None:
+        """The steps, each followed by the periodic log, validation and checkpoint; stops between two steps
+        on SIGINT / SIGTERM (:class:`_StopSignals`), saves that step and raises :class:`Interrupted`."""
         config = self.config
         if self.primary and config.progress_bar and sys.stderr.isatty():
             self.pbar = tqdm(total=self.total_steps, initial=self.start_step, unit="step", dynamic_ncols=True,
@@ -695,26 +729,49 @@ class Run:
         self.t_loop, self.loop_start = time.time(), self.start_step
         it = iter(self.train_iter)
         try:
-            while self.step < self.total_steps:
-                self.train_one_step(next(it))
-                epoch_end = self.step % self.steps_per_epoch == 0
-                final = self.step == self.total_steps
-                if self.step % config.log_every_steps == 0 or final:
-                    self.log_train()
-                if (epoch_end and (self.step // self.steps_per_epoch) % config.eval_every_epochs == 0) or final:
-                    self.validate()
-                if epoch_end or final or (config.checkpoint_every_steps
-                                          and self.step % config.checkpoint_every_steps == 0):
-                    self.save_checkpoint()
-        except KeyboardInterrupt:
-            self.say(f"interrupted at step {self.step}; saving a checkpoint")
-            if self.step > self.start_step and self.step not in self.ckpts.latest.all_steps():
-                self.save_checkpoint()
-            raise
+            with _StopSignals() as stop:
+                while self.step < self.total_steps:
+                    if self._stop_requested(stop):
+                        self.stop(stop.signum)
+                    self.train_one_step(next(it))
+                    epoch_end = self.step % self.steps_per_epoch == 0
+                    final = self.step == self.total_steps
+                    if self.step % config.log_every_steps == 0 or final:
+                        self.log_train()
+                    if (epoch_end and (self.step // self.steps_per_epoch) % config.eval_every_epochs == 0) or final:
+                        self.validate()
+                    if epoch_end or final or (config.checkpoint_every_steps
+                                              and self.step % config.checkpoint_every_steps == 0):
+                        self.save_checkpoint()
         finally:
             if self.pbar:
                 self.pbar.close()
                 self.pbar = None
+
+    def _stop_requested(self, stop: "_StopSignals") -> bool:
+        """Whether to stop before the next step. One process: a signal arrived. Several: they agree at
+        the log steps (one tiny all-gather there), so every process stops after the same step."""
+        if self.nproc == 1:
+            return stop.signum is not None
+        if self.step % self.config.log_every_steps:
+            return False
+        flags = multihost_utils.process_allgather(np.int32(stop.signum or 0))
+        stop.signum = stop.signum or int(np.max(flags)) or None
+        return stop.signum is not None
+
+    def stop(self, signum: int) -> None:
+        """Save a consistent checkpoint of the finished steps and raise :class:`Interrupted`."""
+        name = signal.Signals(signum).name
+        if self.window.device:
+            self.log_train()
+        if self.step > self.start_step:
+            self.save_checkpoint()
+        self.ckpts.wait()
+        saved = self.ckpts.latest_step()
+        where = (f"checkpoint {saved} in {self.workdir}/checkpoints" if saved is not None
+                 else "no checkpoint yet")
+        raise Interrupted(f"{name} at step {self.step}/{self.total_steps}: stopped after a finished step; "
+                          f"{where}. Run the same command to resume.", exit_code=128 + int(signum))
 
     def train_one_step(self, batch) -> None:
         t0 = time.time()

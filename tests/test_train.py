@@ -8,6 +8,7 @@ import json
 import math
 import os
 import pathlib
+import signal
 import subprocess
 import sys
 import textwrap
@@ -20,7 +21,7 @@ import jax
 from conftest import config_with
 from prjax import checkpoint as ckpt_lib
 from prjax import train as train_lib
-from prjax.config import base_config, load_config_file, validate_config
+from prjax.config import apply_overrides, base_config, load_config_file, validate_config
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 
@@ -163,6 +164,69 @@ def test_sigkill_exact_resume_and_checkpoint_fallback(base_run, tmp_path):
         assert got[step] == pytest.approx(reference[step], rel=1e-6, abs=1e-6), step
 
 
+# Where in the loop the signal arrives: (Run method, the value of run.step when it is called).
+SIGNAL_POINTS = [("train_one_step", 5), ("fetch_metrics", 6), ("validate", 8), ("save_checkpoint", 4)]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("point,signum", [(p, s) for p, s in zip(
+    SIGNAL_POINTS, [signal.SIGINT, signal.SIGTERM, signal.SIGINT, signal.SIGTERM])], ids=lambda v: str(v))
+def test_signal_saves_a_consistent_checkpoint_and_resumes_exactly(base_run, tmp_path, monkeypatch, point, signum):
+    """SIGINT / SIGTERM at several points of the loop (inside a step, while metrics are fetched, during
+    validation, during a save): the run finishes the step, saves it under its own label, raises one
+    Interrupted error (exit 128 + signal), and the resumed run matches the uninterrupted one."""
+    base_dir, _, _ = base_run
+    reference = losses_by_step(base_dir)
+    method, at = point
+    original = getattr(train_lib.Run, method)
+    sent = []
+
+    def wrapped(self, *a, **k):
+        if self.step == at and not sent:
+            sent.append(self.step)
+            os.kill(os.getpid(), signum)      # handled by the loop: only recorded
+        return original(self, *a, **k)
+
+    monkeypatch.setattr(train_lib.Run, method, wrapped)
+    cfg = small_config(max_steps=16, eval_every_epochs=1)
+    workdir = tmp_path / "run"
+    handlers = [signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)]
+    with pytest.raises(train_lib.Interrupted, match=signal.Signals(signum).name) as info:
+        train_lib.train_and_evaluate(cfg, str(workdir))
+    assert sent and info.value.exit_code == 128 + signum
+    monkeypatch.setattr(train_lib.Run, method, original)
+    saved = ckpt_lib.finished_steps(workdir / "checkpoints")
+    stopped = saved[-1]
+    assert stopped in (at, at + 1)                  # the step that was running when the signal came
+    state = ckpt_lib._restore_state(workdir / "checkpoints" / str(stopped))
+    assert int(np.asarray(state["step"])) == stopped   # the label is the content's step
+    assert [signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)] == handlers   # restored
+
+    s2 = train_lib.train_and_evaluate(cfg, str(workdir))
+    assert s2["resumed_from"] == stopped and s2["step"] == 16
+    got = losses_by_step(workdir)
+    assert sorted(got) == list(range(1, 17))
+    for step in range(1, 17):
+        assert got[step] == pytest.approx(reference[step], rel=1e-6, abs=1e-6), step
+
+
+def test_interrupted_command_prints_one_line(tmp_path, capsys):
+    """The command line turns Interrupted into one line and its exit status; a bare Ctrl-C outside the
+    loop into 'interrupted' and 130, with no traceback."""
+    from prjax import cli
+
+    def interrupted(args, overrides):
+        raise train_lib.Interrupted("SIGTERM at step 3/9: stopped", exit_code=143)
+
+    def ctrl_c(args, overrides):
+        raise KeyboardInterrupt
+
+    assert cli.run(interrupted, cli.parser("x", "x"), []) == 143
+    assert capsys.readouterr().err == "error: SIGTERM at step 3/9: stopped\n"
+    assert cli.run(ctrl_c, cli.parser("x", "x"), []) == 130
+    assert capsys.readouterr().err == "interrupted\n"
+
+
 def test_partial_checkpoint_is_ignored(tmp_path):
     """A save cut by SIGKILL leaves only an orbax temporary directory: it is not a checkpoint,
     the previous one is restored and the temporary one is cleaned up."""
@@ -184,6 +248,91 @@ def test_partial_checkpoint_is_ignored(tmp_path):
     finally:
         c.close()
     assert not tmp.exists()
+
+
+def _flip_low_bits(step_dir: pathlib.Path, flips: int = 22) -> None:
+    """XOR the low bit of ``flips`` 4-byte words in the middle of the largest array file (orbax still
+    decodes such a file: the values change silently)."""
+    big = max((p for p in (step_dir / "state").rglob("*") if p.is_file()), key=lambda p: p.stat().st_size)
+    b = bytearray(big.read_bytes())
+    for i in range(flips):
+        j = len(b) // 2 + i * 4099
+        b[j:j + 4] = bytes(x ^ 0x01 for x in b[j:j + 4])
+    big.write_bytes(bytes(b))
+
+
+def test_bit_flipped_checkpoint_is_refused_and_training_falls_back(tmp_path):
+    """A checksum written at save time and verified at load: a bit-flipped checkpoint is refused with one
+    line (inference) and skipped with one warning (training resume, which restores the previous one)."""
+    import warnings
+    import orbax.checkpoint as ocp
+
+    from prjax import cli
+
+    rng = np.random.default_rng(0)
+
+    def state(step):
+        return {"step": np.asarray(step), "params": {"w": rng.normal(size=(1000, 1000)).astype(np.float32)}}
+
+    c = ckpt_lib.Checkpoints(tmp_path, keep=3)
+    try:
+        for step in (4, 8):
+            c.save(step, state(step), {"train_iterator": {"epoch": 0, "position": step}})
+    finally:
+        c.close()
+    step_dir = tmp_path / "checkpoints" / "8"
+    _flip_low_bits(step_dir)
+    raw = ocp.StandardCheckpointer().restore(step_dir / "state")    # orbax alone does not notice
+    assert raw["params"]["w"].shape == (1000, 1000)
+    with pytest.raises(ckpt_lib.CheckpointError, match=r"checkpoints/8 is corrupt: .*SHA-256"):
+        ckpt_lib._restore_state(step_dir)
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        c = ckpt_lib.Checkpoints(tmp_path, keep=3)
+        try:
+            step, restored, data = c.restore(state(0))
+        finally:
+            c.close()
+    assert step == 4 and data == {"train_iterator": {"epoch": 0, "position": 4}}
+    assert "sha256" not in restored
+    assert len(caught) == 1 and issubclass(caught[0].category, ckpt_lib.CheckpointWarning)
+    with cli.one_line_warnings():          # as the command lines print it
+        w = caught[0]
+        text = warnings.formatwarning(w.message, w.category, w.filename, w.lineno)
+    assert text.startswith("warning: checkpoint ") and "corrupt" in text and text.count("\n") == 1, text
+
+
+def test_checksum_covers_every_leaf_and_the_data_item():
+    tree = {"step": np.asarray(3), "params": {"a": np.ones((2, 3), np.float32), "b": np.zeros(4, np.int32)}}
+    saved = ckpt_lib.with_checksum(tree)
+    assert ckpt_lib.verify_checksum(saved, "x").keys() == tree.keys()
+    for change in ({"step": np.asarray(4)}, {"params": {"a": np.ones((3, 2), np.float32), "b": tree["params"]["b"]}},
+                   {"params": {"a": tree["params"]["a"], "b": np.zeros(4, np.int64)}}):
+        with pytest.raises(ckpt_lib.CheckpointError, match="corrupt"):
+            ckpt_lib.verify_checksum({**saved, **change}, "x")
+    data = ckpt_lib.with_checksum({"train_iterator": {"epoch": 1, "position": 8}, "best_rmse": 0.5}, json_item=True)
+    assert ckpt_lib.verify_checksum(data, "x", json_item=True)["best_rmse"] == 0.5
+    with pytest.raises(ckpt_lib.CheckpointError, match="data item"):
+        ckpt_lib.verify_checksum({**data, "best_rmse": 0.25}, "x", json_item=True)
+    assert ckpt_lib.verify_checksum(tree, "x") == tree          # saved before checksums: unchecked
+
+
+def test_closed_event_loop_reports_are_dropped(capsys):
+    """The unraisable 'Event loop is closed' reports tensorstore leaves after a failed read are dropped;
+    every other unraisable report still reaches the previous hook."""
+    import sys
+    import types
+
+    seen = []
+    hook = ckpt_lib._closed_loop_filter(seen.append)
+    hook(types.SimpleNamespace(exc_value=RuntimeError("Event loop is closed")))
+    other = types.SimpleNamespace(exc_value=RuntimeError("something else"))
+    hook(other)
+    assert seen == [other]
+    ckpt_lib._quiet_failed_reads()
+    ckpt_lib._quiet_failed_reads()
+    assert sys.unraisablehook.prjax_closed_loop_filter
 
 
 @pytest.mark.slow
@@ -307,13 +456,47 @@ def test_validate_config_batch_split_and_paths(tmp_path):
         validate_config(c)
 
 
-def test_unknown_config_field_is_an_error():
+def test_unknown_config_field_is_an_error(tmp_path):
+    """An unknown field is one line naming the closest valid fields; no work directory is created."""
     c = small_config()
     with pytest.raises(AttributeError):
         c.optim.learning_rate = 1.0              # locked ConfigDict
     r = subprocess.run([sys.executable, str(REPO / "train.py"), "--config.optim.learning_rate=1",
-                        "--workdir", "/nonexistent/never"], capture_output=True, text=True, timeout=300)
-    assert r.returncode != 0 and "learning_rate" in r.stderr
+                        "--workdir", str(tmp_path / "w")], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 2 and r.stderr.count("\n") == 1, r.stderr
+    assert "optim.learning_rate" in r.stderr and "did you mean" in r.stderr and "optim.lr" in r.stderr
+    assert not (tmp_path / "w").exists()
+    with pytest.raises(train_lib.ConfigError, match=r"did you mean model\.num_planes"):
+        apply_overrides(base_config(), ["model.num_plane=4"])
+
+
+def test_batch_larger_than_the_data_leaves_no_work_directory(tmp_path):
+    with pytest.raises(train_lib.DataError, match="no batch of 64"):
+        train_lib.train_and_evaluate(small_config(batch_size=64), str(tmp_path / "w"))
+    assert not (tmp_path / "w").exists()
+
+
+@pytest.mark.slow
+def test_resume_refuses_a_new_batch_size_and_records_other_changes(base_run, tmp_path, monkeypatch):
+    workdir = tmp_path / "run"
+    train_lib.train_and_evaluate(small_config(max_steps=4), str(workdir))
+    real_build = train_lib.build_task
+    monkeypatch.setattr(train_lib, "build_task", lambda *a, **k: pytest.fail("compiled before the check"))
+    with pytest.raises(ckpt_lib.IncompatibleCheckpointError, match=r"batch_size 4 -> 8"):
+        train_lib.train_and_evaluate(small_config(max_steps=8, batch_size=8), str(workdir))
+    assert json.loads((workdir / "config.json").read_text())["batch_size"] == 4    # untouched
+    monkeypatch.setattr(train_lib, "build_task", real_build)
+    s = train_lib.train_and_evaluate(small_config(max_steps=6), str(workdir))
+    assert s["resumed_from"] == 4 and s["step"] == 6
+    records = train_lib.read_jsonl(workdir / ckpt_lib.CONFIG_CHANGES_FILE)
+    assert records == [{"step": 4, "changes": {"max_steps": [4, 6]}}]
+
+
+def test_corrupt_config_json_is_named(tmp_path):
+    (tmp_path / "checkpoints" / "4" / "state").mkdir(parents=True)
+    (tmp_path / "config.json").write_text("{not json")
+    with pytest.raises(ckpt_lib.CheckpointError, match=r"config\.json"):
+        ckpt_lib.check_resume_compatible(tmp_path, small_config())
 
 
 def test_config_error_is_reported_before_compiling(tmp_path, monkeypatch):
