@@ -22,7 +22,7 @@ by measurement, one change at a time (pretrained/RESEARCH.md):
 """
 from prjax.config import base_config
 
-STEPS = 3200
+STEPS = 600
 
 
 def get_config():
@@ -41,15 +41,15 @@ def get_config():
     c.data.num_workers = 2                     # the realism options cost ~10 ms per frame at 96x128
     c.data.prefetch = 4
     c.batch_size = 8
-    c.num_epochs = 8
-    c.data.train_size = STEPS // c.num_epochs * c.batch_size     # every step sees new scenes (x8 epochs)
-    c.optim.decay_every_epochs = 2             # lr x0.2 at 1/4, 1/2, 3/4 of training (the paper's shape)
-    c.data.val_size = 32
-    c.eval_every_epochs = 1
+    c.num_epochs = 6
+    c.data.train_size = STEPS // c.num_epochs * c.batch_size     # 800 scenes, each seen 6 times
+    c.optim.decay_every_epochs = 2             # lr x0.2 at 1/3 and 2/3 of training
+    c.data.val_size = 16
+    c.eval_every_epochs = 2
     c.num_val_pictures = 2
-    c.log_every_steps = 25
-    c.checkpoint_every_steps = 400             # resumable: at most one epoch (400 steps) is lost to an interruption
-    c.keep_checkpoints = 8                     # every epoch's checkpoint, to score the training-length curve
+    c.log_every_steps = 20
+    c.checkpoint_every_steps = 50              # resumable: at most 50 steps are lost to a kill -9
+    c.keep_checkpoints = 2
     c.progress_bar = True
 
     c.model.prior = "pyramid"

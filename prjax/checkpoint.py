@@ -67,7 +67,7 @@ STEP_FOLDERS = ("checkpoints", "best")
 PRETRAINED_DIR = pathlib.Path(__file__).resolve().parents[1] / "pretrained"
 # config.model fields that may differ between a checkpoint and the resuming run or the
 # evaluating config (they do not change the parameters or what the outputs mean).
-COMPATIBLE_MODEL_FIELDS = ("dtype",)
+COMPATIBLE_MODEL_FIELDS = ("dtype", "prior_fill", "inference_max_side")
 # Fields a resumed run may not change: the saved data-iterator position counts batches of this
 # size in the order this seed draws (other changes are allowed and recorded with their step).
 RESUME_FIXED_FIELDS = ("batch_size", "seed")

@@ -32,7 +32,7 @@ from prjax.data import pipeline
 from prjax.data.sparse import PATTERNS
 from prjax.errors import ConfigError
 from prjax.losses import RESIDUAL_FROM_DEPTH, RESIDUAL_TARGETS
-from prjax.model import MODELS
+from prjax.model import MODELS, PRIOR_FILLS
 from prjax.prior import PRIORS
 from prjax.paths import absolute
 
@@ -87,6 +87,10 @@ def base_config() -> ml_collections.ConfigDict:
     c.model.prior = "none"            # "none" (the paper) | "pyramid": a dense push-pull interpolation of the
                                       # sparse points as a fourth input (prjax/prior.py, pretrained/REPORT.md)
     c.model.prior_skip = False        # with a prior: the heads start from it and learn corrections (prjax/model.py)
+    # inference-time settings (they do not change the parameters; prjax.model.inference_fn):
+    c.model.prior_fill = "pushpull"   # what feeds the prior branch: "pushpull" (in the graph, as in training) |
+                                      # "linear" (Delaunay interpolation on the host; evaluate / predict only)
+    c.model.inference_max_side = 0    # > 0: frames with a longer side run at that size, outputs resized back
 
     # --- loss (prjax/losses.py) ---
     c.loss = ml_collections.ConfigDict()
@@ -275,6 +279,11 @@ def validate_config(config: ml_collections.ConfigDict, *, num_devices: int | Non
     need(m.prior in PRIORS, f"model.prior={m.prior!r}: expected one of {PRIORS}")
     need(m.prior == "none" or m.name == "prnet", f"model.prior={m.prior!r} needs model.name='prnet'")
     need(not m.prior_skip or m.prior != "none", "model.prior_skip=True needs a model.prior")
+    need(m.prior_fill in PRIOR_FILLS, f"model.prior_fill={m.prior_fill!r}: expected one of "
+         f"{PRIOR_FILLS}")
+    need(m.prior_fill == "pushpull" and not m.inference_max_side,
+         f"model.prior_fill={m.prior_fill!r}, model.inference_max_side={m.inference_max_side}: inference-time "
+         "settings (evaluate / predict); training computes the push-pull prior in the step at the frame size")
     need(config.loss.residual_from_depth in RESIDUAL_FROM_DEPTH,
          f"loss.residual_from_depth={config.loss.residual_from_depth!r}: expected one of {RESIDUAL_FROM_DEPTH}")
     need(config.loss.residual_target in RESIDUAL_TARGETS,

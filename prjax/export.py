@@ -70,6 +70,12 @@ def export_checkpoint(ck, height: int, width: int, platforms: Sequence[str] | No
         raise UsageError(f"--height and --width must be positive, got {height}x{width}")
     leaves, treedef = jax.tree.flatten(ck.variables)
     model, mc = ck.model, ck.config.model
+    host = [f"model.{k}={mc.get(k)!r}" for k, off in (("prior_fill", "pushpull"), ("inference_max_side", 0))
+            if mc.get(k, off) != off]
+    if host:
+        raise UsageError(f"{', '.join(host)} run on the host around the network and cannot be exported; export "
+                         "the network alone with --config.model.prior_fill=pushpull "
+                         "--config.model.inference_max_side=0 (then resize your frames and points yourself)")
 
     def infer(weights, rgb, sparse):
         out = forward(model, mc, jax.tree.unflatten(treedef, weights), rgb, sparse)

@@ -37,15 +37,18 @@ import functools
 from typing import Any, Callable
 
 import flax.linen as nn
+import cv2
 import jax
 import jax.numpy as jnp
 import ml_collections
+import numpy as np
 
 from prjax import depth as depth_lib
 from prjax import guided_filter as gf_lib
 from prjax import losses
 from prjax import pr
 from prjax import prior as prior_lib
+from prjax.baselines import linear_fill
 from prjax.layers import ConvBNReLU, DeconvBNReLU, ResNet18Encoder, check_conv_impl, conv_init
 
 OUTPUT_KEYS = ("depth", "logits", "refined_logits", "probabilities", "confidence", "plane_index", "residual",
@@ -105,10 +108,13 @@ def prepare_inputs(rgb, sparse, planes):
             _pad(residual_map.astype(jnp.float32), ph, pw, "constant"))
 
 
-def prior_inputs(sparse, planes):
+def prior_inputs(sparse, planes, dense=None):
     """The dense prior of ``sparse`` (:func:`prjax.prior.pyramid_fill`) in PR form: one-hot plane (D),
-    residual (1) and support (1) channels, (B, H, W, D + 2) float32 (a sample without points: zeros, support 1)."""
-    dense, support = prior_lib.pyramid_fill(sparse)
+    residual (1) and support (1) channels, (B, H, W, D + 2) float32 (a sample without points: zeros, support 1).
+    ``dense`` (B, H, W, 1), if given, replaces the push-pull depth (``model.prior_fill="linear"``: the
+    host's Delaunay interpolation, :func:`prior_dense_for`); the support channel stays push-pull's."""
+    pushpull, support = prior_lib.pyramid_fill(sparse)
+    dense = pushpull if dense is None else dense.astype(jnp.float32)
     mask, res = pr.sparse_to_inputs(dense, planes)
     return jnp.concatenate([mask, res, support], axis=-1)
 
@@ -146,7 +152,7 @@ class PRNet(nn.Module):
                                         # residual tanh(x + atanh(2 r_prior)) / 2, zero-initialised heads
 
     @nn.compact
-    def __call__(self, rgb, sparse, planes, train: bool):
+    def __call__(self, rgb, sparse, planes, train: bool, prior_dense=None):
         _check_inputs(rgb, sparse, planes, self.num_planes)
         b, h, w, _ = rgb.shape
         planes = planes.astype(jnp.float32)
@@ -157,7 +163,7 @@ class PRNet(nn.Module):
             ConvBNReLU(8, dtype=self.dtype, name="residual_in")(res_p, train),
         ]
         if self.prior == "pyramid":
-            prior_x = prior_inputs(sparse, planes)
+            prior_x = prior_inputs(sparse, planes, prior_dense)
             feats.append(ConvBNReLU(8, dtype=self.dtype, name="prior_in")(
                 _pad(prior_x, _pad_amount(h), _pad_amount(w), "constant"), train))
         x = jnp.concatenate(feats, axis=-1)
@@ -286,16 +292,18 @@ def planes_for(sparse, model_config):
                           float(model_config.min_depth), float(model_config.max_depth))
 
 
-def forward(model, model_config, variables, rgb, sparse, *, train: bool = False, mutable=False):
+def forward(model, model_config, variables, rgb, sparse, *, train: bool = False, mutable=False, prior_dense=None):
     """The one forward pass of prjax (training, validation, evaluation, prediction, export).
 
     The planes are computed inside from the sparse input (:func:`planes_for`); the outputs are the
     model's (``OUTPUT_KEYS`` for PR-Net, ``depth`` for the regression baseline) plus ``planes``.
     ``train=True`` normalises with batch statistics; with ``mutable=["batch_stats"]`` the result is
-    ``(outputs, updated variables)`` as from ``Module.apply``.
+    ``(outputs, updated variables)`` as from ``Module.apply``. ``prior_dense`` (B, H, W, 1): a dense
+    interpolation of the points computed outside (:func:`prior_dense_for`) for the prior branch.
     """
     planes = planes_for(sparse, model_config) if model_config.name == "prnet" else None
-    res = model.apply(variables, rgb, sparse, planes, train=train, mutable=mutable)
+    extra = {} if prior_dense is None else {"prior_dense": prior_dense}
+    res = model.apply(variables, rgb, sparse, planes, train=train, mutable=mutable, **extra)
     outputs, new_vars = res if mutable else (res, None)
     outputs = dict(outputs)
     if planes is not None:
@@ -306,23 +314,98 @@ def forward(model, model_config, variables, rgb, sparse, *, train: bool = False,
 INFERENCE_KEYS = ("depth", "plane_index", "confidence", "planes")
 
 
+PRIOR_FILLS = ("pushpull", "linear")
+
+
+def prior_dense_for(sparse) -> np.ndarray:
+    """``model.prior_fill="linear"``: the Delaunay linear interpolation of each sample's points
+    (:func:`prjax.baselines.linear_fill`, on the host), (B, H, W, 1) float32; zeros for a sample
+    without points (a padded batch row)."""
+    sp = np.asarray(sparse, np.float32)
+    return np.stack([linear_fill(s) if (s > 0).any() else np.zeros_like(s) for s in sp]).astype(np.float32)
+
+
+def working_size(h: int, w: int, max_side: int) -> tuple[int, int]:
+    """``model.inference_max_side``: the size the network runs at for an (h, w) frame: the frame's own,
+    or scaled so its long side is ``max_side`` (the aspect kept, multiples of 4)."""
+    if not max_side or max(h, w) <= max_side:
+        return h, w
+    f = max_side / max(h, w)
+    return max(4, int(round(h * f / 4)) * 4), max(4, int(round(w * f / 4)) * 4)
+
+
+def resize_inputs(rgb, sparse, size):
+    """(B, H, W, 3) RGB (area average) and (B, H, W, 1) sparse points (each point to the working pixel
+    it falls in, points sharing a pixel averaged: no point is invented) at ``size`` = (h, w)."""
+    h, w = size
+    rgb = np.asarray(rgb, np.float32)
+    sp = np.asarray(sparse, np.float32)[..., 0]
+    b, H, W = sp.shape
+    small_rgb = np.stack([cv2.resize(x, (w, h), interpolation=cv2.INTER_AREA) for x in rgb])
+    ys, xs = np.arange(H) * h // H, np.arange(W) * w // W
+    cell = (ys[:, None] * w + xs[None, :]).ravel()
+    small = np.zeros((b, h * w), np.float64)
+    for i in range(b):
+        valid = sp[i].ravel() > 0
+        total = np.bincount(cell[valid], weights=sp[i].ravel()[valid], minlength=h * w)
+        count = np.bincount(cell[valid], minlength=h * w)
+        small[i] = np.where(count > 0, total / np.maximum(count, 1), 0.0)
+    return small_rgb.reshape(b, h, w, 3), small.reshape(b, h, w, 1).astype(np.float32)
+
+
+def _resize_outputs(out: dict, size) -> dict:
+    """The network's outputs back at the frame's ``size``: depth and confidence bilinear, the plane index
+    nearest (``planes`` unchanged)."""
+    h, w = size
+    res = {}
+    for k, v in out.items():
+        a = np.asarray(v)
+        if a.ndim != 4:
+            res[k] = a
+            continue
+        interp = cv2.INTER_NEAREST if k == "plane_index" else cv2.INTER_LINEAR
+        up = [cv2.resize(x[..., 0].astype(np.float32), (w, h), interpolation=interp) for x in a]
+        res[k] = np.stack(up)[..., None].astype(a.dtype)
+    return res
+
+
 @functools.lru_cache(maxsize=None)
 def _inference_fn(model_config: ml_collections.FrozenConfigDict) -> Callable:
     model = build_model(model_config)
 
     @jax.jit
-    def infer(variables, rgb, sparse):
-        out = forward(model, model_config, variables, rgb, sparse)
+    def infer(variables, rgb, sparse, prior_dense=None):
+        out = forward(model, model_config, variables, rgb, sparse, prior_dense=prior_dense)
         return {k: out[k] for k in INFERENCE_KEYS if k in out}
 
-    return infer
+    linear = model_config.get("prior_fill", "pushpull") == "linear" and model_config.get("prior") == "pyramid"
+    max_side = int(model_config.get("inference_max_side", 0) or 0)
+    if not linear and not max_side:
+        return infer
+
+    def infer_host(variables, rgb, sparse):
+        h, w = np.shape(rgb)[1:3]
+        size = working_size(h, w, max_side)
+        if size != (h, w):
+            rgb, sparse = resize_inputs(rgb, sparse, size)
+        out = infer(variables, rgb, sparse, prior_dense_for(sparse) if linear else None)
+        return _resize_outputs(out, (h, w)) if size != (h, w) else out
+
+    return infer_host
 
 
 def inference_fn(model_config) -> Callable:
-    """``f(variables, rgb (B,H,W,3), sparse (B,H,W,1)) -> dict``, jit-compiled, eval mode.
+    """``f(variables, rgb (B,H,W,3), sparse (B,H,W,1)) -> dict``, eval mode.
 
     PR-Net: ``depth``, ``plane_index``, ``confidence`` (B,H,W,1) and ``planes`` (B,D); the regression
     baseline: ``depth``. One function per model config (cached), compiled once per input shape; the
     variables are an argument, so every checkpoint of one config shares it.
+
+    Two inference-time settings of ``config.model`` (they do not change the parameters):
+    ``prior_fill="linear"`` feeds the prior branch the Delaunay linear interpolation of the points
+    (computed on the host) instead of the in-graph push-pull; ``inference_max_side=N`` runs frames whose
+    long side exceeds N at that size (points kept, RGB area-averaged) and resizes the outputs back, so
+    the network sees scenes at about the scale it was trained at (pretrained/RESEARCH.md). With either,
+    the function is a host wrapper around the compiled network (NumPy outputs).
     """
     return _inference_fn(ml_collections.FrozenConfigDict(model_config))
