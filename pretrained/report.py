@@ -25,8 +25,6 @@ import os
 import pathlib
 import sys
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 
 from prjax import baselines as bl
@@ -34,7 +32,7 @@ from prjax import enable_compilation_cache, pr, viz
 from prjax import evaluate as ev
 from prjax import metrics as metrics_lib
 from prjax.checkpoint import load_checkpoint
-from prjax.model import forward
+from prjax.model import inference_fn
 from prjax.robustness import Settings, run_robustness
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
@@ -42,19 +40,28 @@ REALDATA = pathlib.Path(os.environ.get("PRJAX_REALDATA", REPO.parent / "shared" 
 SIZES = ((228, 304), (480, 640))
 DENSITIES = (50, 100, 200, 500, 1000, 5000)
 READOUTS = {"pr": "PR-Net (full PR output)", "planes": "planes only (sum d_p sigma_p)",
-            "argmax": "argmax decode (d_p_hat + r d_step)"}
+            "argmax": "argmax decode (d_p_hat + r d_step)",
+            "pr_native": "PR-Net without the inference settings (push-pull prior, native size)"}
 
 
-def readouts_fn(ck):
-    model, mc = ck.model, ck.config.model
+def readouts_fn(model_config):
+    """The read-outs of one network through :func:`prjax.model.inference_fn` (with ``model_config``'s
+    inference settings: prior fill, working size), as evaluate and predict run it."""
+    f = inference_fn(model_config, keys=("depth", "plane_depth", "plane_index", "residual", "confidence", "planes"))
 
-    @jax.jit
-    def f(variables, rgb, sparse):
-        o = forward(model, mc, variables, rgb, sparse)
+    def readouts(variables, rgb, sparse):
+        o = {k: np.asarray(v) for k, v in f(variables, rgb, sparse).items()}
         return {"pr": o["depth"], "planes": o["plane_depth"],
-                "argmax": pr.decode(o["plane_index"], o["residual"], o["planes"]), "confidence": o["confidence"],
-                "plane_index": o["plane_index"]}
-    return f
+                "argmax": np.asarray(pr.decode(o["plane_index"], o["residual"], o["planes"])),
+                "confidence": o["confidence"], "plane_index": o["plane_index"]}
+    return readouts
+
+
+def native_config(model_config):
+    """The same network as trained: the in-graph push-pull prior, at the frame's own size."""
+    mc = copy.deepcopy(model_config)
+    mc.prior_fill, mc.inference_max_side = "pushpull", 0
+    return mc
 
 
 def score(pred, gt):
@@ -67,7 +74,8 @@ def mean_rows(rows):
 
 
 def evaluate_sizes(ck, root, pictures_dir):
-    fn = readouts_fn(ck)
+    fn = readouts_fn(ck.config.model)
+    native = readouts_fn(native_config(ck.config.model))
     out = {}
     for h, w in SIZES:
         cfg = ev.prepare_data_config(copy.deepcopy(ck.config), "nyu", str(root / "nyu"), h, w)
@@ -75,7 +83,8 @@ def evaluate_sizes(ck, root, pictures_dir):
         rows = {k: [] for k in (*READOUTS, *bl.BASELINES)}
         for i in range(len(ds)):
             s = ds.get(i)
-            o = fn(ck.variables, jnp.asarray(s["rgb"][None]), jnp.asarray(s["sparse"][None]))
+            o = fn(ck.variables, s["rgb"][None], s["sparse"][None])
+            o["pr_native"] = native(ck.variables, s["rgb"][None], s["sparse"][None])["pr"]
             for k in READOUTS:
                 rows[k].append(score(o[k][0], s["gt"]))
             fills = {k: f(s["sparse"]) for k, f in bl.BASELINES.items()}

@@ -34,7 +34,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-from typing import Any, Callable
+from typing import Any, Callable, Sequence
 
 import flax.linen as nn
 import cv2
@@ -370,13 +370,13 @@ def _resize_outputs(out: dict, size) -> dict:
 
 
 @functools.lru_cache(maxsize=None)
-def _inference_fn(model_config: ml_collections.FrozenConfigDict) -> Callable:
+def _inference_fn(model_config: ml_collections.FrozenConfigDict, keys: tuple) -> Callable:
     model = build_model(model_config)
 
     @jax.jit
     def infer(variables, rgb, sparse, prior_dense=None):
         out = forward(model, model_config, variables, rgb, sparse, prior_dense=prior_dense)
-        return {k: out[k] for k in INFERENCE_KEYS if k in out}
+        return {k: out[k] for k in keys if k in out}
 
     linear = model_config.get("prior_fill", "pushpull") == "linear" and model_config.get("prior") == "pyramid"
     max_side = int(model_config.get("inference_max_side", 0) or 0)
@@ -394,11 +394,11 @@ def _inference_fn(model_config: ml_collections.FrozenConfigDict) -> Callable:
     return infer_host
 
 
-def inference_fn(model_config) -> Callable:
+def inference_fn(model_config, keys: Sequence[str] = INFERENCE_KEYS) -> Callable:
     """``f(variables, rgb (B,H,W,3), sparse (B,H,W,1)) -> dict``, eval mode.
 
     PR-Net: ``depth``, ``plane_index``, ``confidence`` (B,H,W,1) and ``planes`` (B,D); the regression
-    baseline: ``depth``. One function per model config (cached), compiled once per input shape; the
+    baseline: ``depth`` (``keys``: other outputs of :func:`forward`, e.g. ``plane_depth``, ``residual``). One function per model config (cached), compiled once per input shape; the
     variables are an argument, so every checkpoint of one config shares it.
 
     Two inference-time settings of ``config.model`` (they do not change the parameters):
@@ -408,4 +408,4 @@ def inference_fn(model_config) -> Callable:
     the network sees scenes at about the scale it was trained at (pretrained/RESEARCH.md). With either,
     the function is a host wrapper around the compiled network (NumPy outputs).
     """
-    return _inference_fn(ml_collections.FrozenConfigDict(model_config))
+    return _inference_fn(ml_collections.FrozenConfigDict(model_config), tuple(keys))

@@ -1,0 +1,91 @@
+"""The inference-time settings of prjax.model.inference_fn: model.prior_fill="linear" (the prior branch
+gets the host's Delaunay interpolation) and model.inference_max_side (large frames run at a smaller
+size, the outputs resized back), against independent computations."""
+import cv2
+import jax
+import numpy as np
+import pytest
+
+from conftest import config_with
+from prjax import model as model_lib
+from prjax.baselines import linear_fill
+from prjax.config import validate_config
+from prjax.errors import ConfigError
+
+H, W = 32, 48
+
+
+@pytest.fixture(scope="module")
+def net():
+    """A PR-Net with the push-pull prior and prior_skip, random weights, and one frame."""
+    cfg = config_with("pretrain_indoor", {"data.height": H, "data.width": W})
+    mc = cfg.model
+    model = model_lib.build_model(mc)
+    rng = np.random.default_rng(0)
+    rgb = rng.random((1, H, W, 3)).astype(np.float32)
+    sparse = np.where(rng.random((1, H, W, 1)) < 0.05, rng.uniform(1.0, 6.0, (1, H, W, 1)), 0).astype(np.float32)
+    planes = model_lib.planes_for(sparse, mc)
+    variables = model.init(jax.random.PRNGKey(0), rgb, sparse, planes, train=False)
+    # perturb the zero-initialised heads so that the network is not just its prior
+    variables = jax.tree.map(lambda x: x + 0.01 * np.asarray(rng.standard_normal(np.shape(x)), np.float32)
+                             if np.ndim(x) else x, variables)
+    return mc, model, variables, rgb, sparse
+
+
+def _with(mc, **fields):
+    mc = mc.copy_and_resolve_references()
+    for k, v in fields.items():
+        mc[k] = v
+    return mc
+
+
+def test_working_size():
+    assert model_lib.working_size(480, 640, 0) == (480, 640)
+    assert model_lib.working_size(228, 304, 320) == (228, 304)
+    assert model_lib.working_size(480, 640, 320) == (240, 320)
+    assert model_lib.working_size(480, 640, 256) == (192, 256)
+    assert model_lib.working_size(352, 1216, 400) == (116, 400)
+
+
+def test_resize_inputs_keeps_the_points_and_averages_the_rgb():
+    rng = np.random.default_rng(1)
+    rgb = rng.random((2, 40, 60, 3)).astype(np.float32)
+    sparse = np.where(rng.random((2, 40, 60, 1)) < 0.2, rng.uniform(1, 5, (2, 40, 60, 1)), 0).astype(np.float32)
+    small_rgb, small = model_lib.resize_inputs(rgb, sparse, (20, 30))
+    np.testing.assert_allclose(small_rgb, rgb.reshape(2, 20, 2, 30, 2, 3).mean(axis=(2, 4)), atol=1e-6)
+    for b in range(2):
+        cells = {}
+        for y, x in zip(*np.nonzero(sparse[b, ..., 0])):
+            cells.setdefault((y // 2, x // 2), []).append(sparse[b, y, x, 0])
+        expect = np.zeros((20, 30), np.float32)
+        for (y, x), v in cells.items():
+            expect[y, x] = np.mean(v)
+        np.testing.assert_allclose(small[b, ..., 0], expect, rtol=1e-6)
+
+
+def test_linear_prior_fill_equals_forward_with_the_linear_interpolation(net):
+    mc, model, variables, rgb, sparse = net
+    got = model_lib.inference_fn(_with(mc, prior_fill="linear"))(variables, rgb, sparse)
+    dense = linear_fill(sparse[0])[None]
+    ref = model_lib.forward(model, mc, variables, rgb, sparse, prior_dense=dense)
+    np.testing.assert_allclose(np.asarray(got["depth"]), np.asarray(ref["depth"]), rtol=1e-5, atol=1e-5)
+    pushpull = model_lib.inference_fn(mc)(variables, rgb, sparse)
+    assert np.abs(np.asarray(pushpull["depth"]) - np.asarray(got["depth"])).max() > 1e-3   # the fill matters
+
+
+def test_max_side_runs_the_network_at_the_working_size(net):
+    mc, model, variables, rgb, sparse = net
+    got = model_lib.inference_fn(_with(mc, inference_max_side=24))(variables, rgb, sparse)
+    assert {k: np.shape(v) for k, v in got.items() if k != "planes"} == {
+        "depth": (1, H, W, 1), "plane_index": (1, H, W, 1), "confidence": (1, H, W, 1)}
+    small_rgb, small_sparse = model_lib.resize_inputs(rgb, sparse, (16, 24))
+    ref = model_lib.forward(model, mc, variables, small_rgb, small_sparse)
+    up = cv2.resize(np.asarray(ref["depth"])[0, ..., 0], (W, H), interpolation=cv2.INTER_LINEAR)
+    np.testing.assert_allclose(np.asarray(got["depth"])[0, ..., 0], up, rtol=1e-5, atol=1e-5)
+    assert set(np.unique(got["plane_index"])) <= set(np.unique(np.asarray(ref["plane_index"])))
+
+
+def test_training_refuses_the_inference_settings():
+    for fields in ({"model.prior_fill": "linear"}, {"model.inference_max_side": 256}):
+        with pytest.raises(ConfigError, match="inference-time settings"):
+            validate_config(config_with("pretrain_indoor", fields))
