@@ -1,11 +1,12 @@
 """The shipped indoor model (pretrained/indoor): PR-Net trained on the embedded synthetic world only.
 
     python train.py --config configs/pretrain_indoor.py          # -> runs/pretrain_indoor (resumable)
-    python -m prjax.tools.ship --checkpoint runs/pretrain_indoor --which latest --out pretrained/indoor
+    python -m prjax.tools.ship --checkpoint runs/pretrain_indoor --which latest --out pretrained/indoor \
+        --config.model.prior_fill=linear --config.model.inference_max_side=256
 
-One command on a 2-core CPU, no download, in at most 2.5 hours (pretrained/REPORT.md gives the
-measured time). What makes it transfer to real frames from sensors it has never seen was found
-by measurement, one change at a time (pretrained/RESEARCH.md):
+One command on a 2-core CPU, no download: 600 steps, 15-30 minutes (pretrained/indoor/MODEL.md
+gives the measured time). What makes it transfer to real frames from sensors it has never seen
+was found by measurement, one change at a time (pretrained/RESEARCH.md):
 
 * the network (prjax's options on top of the paper's PR-Net: ResNet-18 encoder, decoders P and R,
   D = 8 UR planes, guided filter, confidence-weighted residual loss):
@@ -18,7 +19,13 @@ by measurement, one change at a time (pretrained/RESEARCH.md):
 * the data (prjax/data/synthetic.py, sensor.py): cluttered rooms 2-10 m deep with natural and
   decal textures, a structured-light sensor model (noise ~ z^2, quantisation, holes) for the
   ground truth and the points drawn from it, camera effects, 0.15-3 % of the pixels as sparse
-  points (50 to 5000 points at 640x480) in uniform, scan-line and keypoint patterns.
+  points (50 to 5000 points at 640x480) in uniform, scan-line and keypoint patterns, the RGB
+  blanked in 30 % of the frames;
+* the length: 600 steps (a 3200-step schedule did not transfer better, RESEARCH.md finding 8);
+* at inference (set when shipping; they do not change the weights): ``model.prior_fill="linear"``
+  (the prior branch gets the Delaunay interpolation of the points) and
+  ``model.inference_max_side=256`` (larger frames run at a long side of 256 px, twice the training
+  size, and the outputs are resized back), RESEARCH.md findings 6 and 7.
 """
 from prjax.config import base_config
 

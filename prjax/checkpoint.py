@@ -518,11 +518,25 @@ def pretrained_names() -> list[str]:
     return sorted(d.name for d in PRETRAINED_DIR.iterdir() if (d / CONFIG_FILE).is_file())
 
 
+def is_shipped(path) -> bool:
+    """Whether ``path`` lies in the repository's ``pretrained/`` folder (never written to by a command)."""
+    try:
+        absolute(path).resolve().relative_to(PRETRAINED_DIR)
+        return True
+    except ValueError:
+        return False
+
+
 def _shipped(path) -> pathlib.Path | None:
-    """``pretrained/<name>`` or ``<name>`` (relative, not found from here) -> the shipped model folder."""
+    """``pretrained/<name>`` or ``<name>`` (relative, not found from here) -> the shipped model folder.
+    An absolute path below the current directory counts by its relative spelling (the command lines
+    make every path absolute against the current directory where it comes in)."""
     rel = pathlib.PurePath(path)
     if rel.is_absolute():
-        return None
+        try:
+            rel = rel.relative_to(absolute("."))
+        except ValueError:
+            return None
     parts = rel.parts[1:] if rel.parts[:1] == ("pretrained",) else rel.parts
     cand = PRETRAINED_DIR.joinpath(*parts) if parts else None
     return cand if cand is not None and cand.exists() else None

@@ -85,7 +85,7 @@ def base_config() -> ml_collections.ConfigDict:
     c.model.conv_impl = "fast"        # strided convs: "fast" (prjax.conv, s2d input gradient) | "xla" (nn.Conv);
                                       # the same function, ~0.9x train step time (bench/RESULTS.md)
     c.model.prior = "none"            # "none" (the paper) | "pyramid": a dense push-pull interpolation of the
-                                      # sparse points as a fourth input (prjax/prior.py, pretrained/REPORT.md)
+                                      # sparse points as a fourth input (prjax/prior.py, pretrained/RESEARCH.md)
     c.model.prior_skip = False        # with a prior: the heads start from it and learn corrections (prjax/model.py)
     # inference-time settings (they do not change the parameters; prjax.model.inference_fn):
     c.model.prior_fill = "pushpull"   # what feeds the prior branch: "pushpull" (in the graph, as in training) |
@@ -112,7 +112,7 @@ def base_config() -> ml_collections.ConfigDict:
     c.data.val_size = 64              # synthetic only / cap on validation samples (0 = all)
     c.data.sparse = "uniform"         # "uniform" | "lidar" | "given" (sparse input read from disk)
     c.data.num_sparse = 500           # uniform sampling: points per image
-    # synthetic training data made more like real frames (prjax/data/synthetic.py; pretrained/REPORT.md):
+    # synthetic training data made more like real frames (prjax/data/synthetic.py; pretrained/RESEARCH.md):
     c.data.sparse_density_range = (0.0, 0.0)  # (lo, hi) > 0: points per pixel, log-uniform per training frame
     c.data.sparse_patterns = ("uniform",)     # training patterns mixed per frame: uniform | scanlines | keypoints
     c.data.sensor_effects = False     # structured-light depth: noise ~ z^2, quantisation, holes (prjax/data/sensor.py)

@@ -73,7 +73,7 @@ def pr_loss(outputs: dict, gt, planes, *, num_planes: int, ce_weight: float = 0.
     ``E = sum_p d_p sigma_p`` is within half a plane step of the ground truth, i.e. where some
     residual in (-1/2, 1/2) can make the depth right. Elsewhere L_D's pull on ``r_pred`` is
     ``d_step * sign(error)`` towards a bound the residual cannot pass, which drives its ``tanh``
-    into saturation (``pretrained/REPORT.md``); there the plane classification has to move
+    into saturation (``pretrained/RESEARCH.md``); there the plane classification has to move
     instead. The loss value is the same either way (``outputs`` then also needs
     ``plane_depth`` and ``d_step``, as :func:`prjax.depth.predict_depth` gives them).
 
@@ -83,7 +83,7 @@ def pr_loss(outputs: dict, gt, planes, *, num_planes: int, ce_weight: float = 0.
     +-0.49, E and d_step without gradient). The read-out adds ``r_pred * d_step`` to the soft
     expectation ``E``, not to ``d_p_hat``; wherever the softmax is not one-hot the two targets
     differ, and L_D and the paper's L_R then pull the residual towards different values
-    (``pretrained/REPORT.md``). With ``"readout"`` both agree.
+    (``pretrained/RESEARCH.md``). With ``"readout"`` both agree.
     """
     if residual_from_depth not in RESIDUAL_FROM_DEPTH:
         raise ValueError(f"residual_from_depth must be one of {RESIDUAL_FROM_DEPTH}, got {residual_from_depth!r}")

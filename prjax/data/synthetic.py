@@ -654,7 +654,7 @@ class SyntheticDataset:
     (:func:`prjax.data.sparse.lidar_sparse`).  Train sparse draws change every
     epoch; val draws depend on the index (and seed) only.
 
-    Options that make the frames more like real ones (``pretrained/REPORT.md`` measures each):
+    Options that make the frames more like real ones (``pretrained/RESEARCH.md`` measures each):
 
     * ``density_range=(lo, hi)`` (train only, ``hi > 0``): each frame gets
       ``density * H * W`` points, ``density`` log-uniform in [lo, hi] (points per pixel),

@@ -41,7 +41,7 @@ def build_parser():
     p.add_argument("--units", default="auto", choices=("auto", "nyu", "kitti"),
                    help="table units: nyu = m and %%, kitti = mm and 1/km; auto = by dataset")
     p.add_argument("--out", type=cli.path, help="output folder for metrics.json / metrics.txt "
-                                                "(None = <workdir>/eval/<dataset>, or eval/<dataset>)")
+                                                "(None = <workdir>/eval/<dataset>, or eval/<dataset> here for a shipped model or a bare checkpoint)")
     p.add_argument("--quiet", action="store_true")
     return p
 
@@ -60,7 +60,8 @@ def _main(args, overrides) -> int:
     cfg = prepare_data_config(cfg, args.dataset, args.data_path, args.height, args.width)
     out = args.out
     if out is None:
-        base = ck.workdir / "eval" if ck is not None and ck.workdir is not None else absolute("eval")
+        own = ck is not None and ck.workdir is not None and not ckpt_lib.is_shipped(ck.workdir)
+        base = ck.workdir / "eval" if own else absolute("eval")    # shipped models' folders stay as shipped
         out = base / cfg.data.dataset
     baselines = tuple(b for b in args.baselines.split(",") if b)
     evaluate(cfg, ck, regression=reg, baselines=baselines, out_dir=out, batch_size=args.batch_size,
