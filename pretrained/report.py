@@ -12,7 +12,7 @@ Writes ``REPORT.md`` (tables, density curve, pictures), ``report.json`` and PNGs
   classical fill and the constant;
 * the density curve (50 ... 5000 uniform points at 640x480), the same frames and draws for
   every method (:func:`prjax.robustness.run_robustness`);
-* pictures: RGB, sparse input, prediction, error, confidence, and linear interpolation's error.
+* pictures (304x228): RGB, sparse input, prediction, error, confidence, and linear interpolation's error.
 
 Every number is a mean of per-frame metrics over the frames with ground truth.
 """
@@ -90,7 +90,7 @@ def evaluate_sizes(ck, root, pictures_dir):
             fills = {k: f(s["sparse"]) for k, f in bl.BASELINES.items()}
             for k, p in fills.items():
                 rows[k].append(score(p, s["gt"]))
-            if i in (1, 3):
+            if i in (1, 3) and (h, w) == SIZES[0]:     # pictures at 304x228 (the 640x480 ones: 4x the bytes)
                 panel = viz.prediction_panel(s["rgb"], s["sparse"], np.asarray(o["pr"][0]),
                                              plane_index=np.asarray(o["plane_index"][0]),
                                              confidence=np.asarray(o["confidence"][0]), gt=s["gt"],
