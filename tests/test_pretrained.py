@@ -3,6 +3,7 @@ written to by a command, and better than linear interpolation on the shared real
 resolutions of issue 14 (the bar it was shipped for; skipped without ../shared/realdata)."""
 import json
 
+import jax
 import numpy as np
 import pytest
 
@@ -50,3 +51,26 @@ def test_beats_linear_interpolation_on_the_real_nyu_frames(realdata, tmp_path, m
     assert np.isfinite(net["rmse"]) and net["rmse"] < lin["rmse"], (net, lin)
     assert net["delta1"] > lin["delta1"]
     assert _tree_files() == before                    # the shipped folder is never written to
+
+
+def test_ship_writes_a_slim_loadable_copy_and_never_overwrites(tiny_workdir, tmp_path, capsys):
+    from prjax.tools import ship
+
+    out = tmp_path / "model"
+    argv = ["--checkpoint", tiny_workdir, "--which", "latest", "--out", out, "--command", "python train.py (tiny)",
+            "--config.model.inference_max_side=48"]
+    code, _, err = call_main(ship.main, argv, capsys)
+    assert code == 0, err
+    assert sorted(p.name for p in out.iterdir()) == ["MODEL.md", "checkpoints", "config.json", "train.jsonl",
+                                                     "val.jsonl"]
+    info = (out / "MODEL.md").read_text()
+    assert "python train.py (tiny)" in info and "git revision" in info
+    orig = ckpt_lib.load_checkpoint(tiny_workdir, which="latest")
+    slim = ckpt_lib.load_checkpoint(out)
+    assert slim.step == orig.step and slim.config.model.inference_max_side == 48
+    for a, b in zip(*(jax.tree.leaves(c.variables) for c in (orig, slim))):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    size = lambda d: sum(p.stat().st_size for p in d.rglob("*") if p.is_file())   # noqa: E731
+    assert size(out / "checkpoints") < 0.5 * size(orig.path)          # no optimiser state
+    code, _, err = call_main(ship.main, argv, capsys)
+    assert code == 2 and "never overwritten" in err
