@@ -53,10 +53,10 @@ import orbax.checkpoint as ocp
 from jax.experimental import multihost_utils
 
 from prjax import model as model_lib
-from prjax.config import apply_overrides, config_from_dict, config_to_dict, load_config_file
+from prjax.config import apply_overrides, config_from_dict, config_to_dict, flatten_dict, load_config_file
 from prjax.errors import (CheckpointError, CheckpointSaveError, ConfigError, IncompatibleCheckpointError, OutputError,
                           PRJaxWarning)
-from prjax.paths import absolute
+from prjax.paths import absolute, write_text_atomic
 
 log = logging.getLogger("prjax.checkpoint")
 
@@ -381,9 +381,7 @@ def save_config(workdir, config) -> pathlib.Path:
     p = absolute(workdir) / CONFIG_FILE
     try:
         p.parent.mkdir(parents=True, exist_ok=True)
-        tmp = p.with_suffix(".json.tmp")
-        tmp.write_text(json.dumps(config_to_dict(config), indent=2, sort_keys=True))
-        tmp.replace(p)
+        write_text_atomic(p, json.dumps(config_to_dict(config), indent=2, sort_keys=True))
     except OSError as e:
         raise OutputError(f"cannot write {p} in the work directory: {e}") from e
     return p
@@ -399,19 +397,9 @@ def load_config_dict(workdir) -> dict | None:
         raise CheckpointError(f"cannot read the run's config {p}: {e}") from e
 
 
-def _flatten(d: dict, prefix: str = "") -> dict:
-    out = {}
-    for k, v in d.items():
-        if isinstance(v, dict):
-            out.update(_flatten(v, f"{prefix}{k}."))
-        else:
-            out[f"{prefix}{k}"] = v
-    return out
-
-
 def config_differences(old: dict, new: dict) -> dict:
     """``{field: (old, new)}`` for every dotted field whose value differs."""
-    a, b = _flatten(old), _flatten(new)
+    a, b = flatten_dict(old), flatten_dict(new)
     return {k: (a.get(k), b.get(k)) for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k)}
 
 

@@ -192,15 +192,20 @@ _PARSERS = {bool: absl_flags.BooleanParser(), int: absl_flags.IntegerParser(), f
             str: absl_flags.ArgumentParser(), tuple: tuple_parser.TupleParser()}
 
 
-def field_names(cfg, prefix: str = "") -> list[str]:
-    """The dotted names of every leaf field of ``cfg`` (``model.num_planes``, ...)."""
-    names = []
-    for k, v in cfg.items():
-        if isinstance(v, ml_collections.ConfigDict):
-            names += field_names(v, f"{prefix}{k}.")
+def flatten_dict(d: dict, prefix: str = "") -> dict:
+    """A nested dict (e.g. :func:`config_to_dict`'s) as ``{"model.num_planes": 8, ...}``."""
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(flatten_dict(v, f"{prefix}{k}."))
         else:
-            names.append(prefix + k)
-    return names
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+def field_names(cfg) -> list[str]:
+    """The dotted names of every leaf field of ``cfg`` (``model.num_planes``, ...)."""
+    return list(flatten_dict(config_to_dict(cfg)))
 
 
 def _closest(key: str, cfg) -> str:

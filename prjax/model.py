@@ -36,8 +36,8 @@ import dataclasses
 import functools
 from typing import Any, Callable, Sequence
 
-import flax.linen as nn
 import cv2
+import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import ml_collections
@@ -398,8 +398,9 @@ def inference_fn(model_config, keys: Sequence[str] = INFERENCE_KEYS) -> Callable
     """``f(variables, rgb (B,H,W,3), sparse (B,H,W,1)) -> dict``, eval mode.
 
     PR-Net: ``depth``, ``plane_index``, ``confidence`` (B,H,W,1) and ``planes`` (B,D); the regression
-    baseline: ``depth`` (``keys``: other outputs of :func:`forward`, e.g. ``plane_depth``, ``residual``). One function per model config (cached), compiled once per input shape; the
-    variables are an argument, so every checkpoint of one config shares it.
+    baseline: ``depth`` (``keys``: other outputs of :func:`forward`, e.g. ``plane_depth``, ``residual``).
+    One function per model config (cached), compiled once per input shape; the variables are an
+    argument, so every checkpoint of one config shares it.
 
     Two inference-time settings of ``config.model`` (they do not change the parameters):
     ``prior_fill="linear"`` feeds the prior branch the Delaunay linear interpolation of the points

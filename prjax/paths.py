@@ -18,3 +18,13 @@ def absolute(path) -> pathlib.Path:
 
 def absolute_or_none(path) -> pathlib.Path | None:
     return None if path is None or path == "" else absolute(path)
+
+
+def write_text_atomic(path, text: str) -> pathlib.Path:
+    """Write ``text`` to ``path`` through a sibling ``<name>.tmp`` renamed over it: a reader never sees
+    a half-written file (OSError propagates; the caller names what failed)."""
+    p = absolute(path)
+    tmp = p.with_name(p.name + ".tmp")
+    tmp.write_text(text)
+    tmp.replace(p)
+    return p

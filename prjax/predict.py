@@ -79,7 +79,7 @@ from prjax.data.folder import DepthFiles, load_frame
 from prjax.data.io import IMAGE_EXTS
 from prjax.errors import DataError, OutputError, UsageError
 from prjax.model import inference_fn
-from prjax.paths import absolute
+from prjax.paths import absolute, write_text_atomic
 
 __all__ = ["check_min_confidence", "check_out_dir", "load_user_frames", "match_frames", "output_names",
            "predict_frames"]
@@ -216,9 +216,7 @@ def check_out_dir(frames, out_dir, *, kitti_submission: bool = False, panels: bo
 
 
 def _write_json(path: pathlib.Path, obj) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(obj, indent=2))
-    tmp.replace(path)
+    write_text_atomic(path, json.dumps(obj, indent=2))
 
 
 def load_user_frame(rgb_path, sparse_path, gt_path=None, depth_scale: float = 256.0,
