@@ -122,7 +122,7 @@ from prjax import evaluate as ev
 from prjax import metrics as metrics_lib
 from prjax import pr, viz
 from prjax.checkpoint import Checkpoint, load_checkpoint
-from prjax.data.sparse import PATTERNS, keypoint_sparse, scanline_sparse, uniform_sparse
+from prjax.data.sparse import PATTERNS, pattern_sparse, uniform_sparse
 from prjax.errors import DataError, OutputError, UsageError
 from prjax.model import inference_fn
 from prjax.paths import absolute
@@ -204,17 +204,6 @@ def select_frames(num_available: int, num: int, seed: int = 0) -> list[int]:
 
 
 # ============================================================================ protocols 1, 2: draws
-def pattern_sparse(pattern: str, gt: np.ndarray, rgb: np.ndarray, num: int, rng: np.random.Generator) -> np.ndarray:
-    """About ``num`` points of the valid ``gt`` in one of :data:`prjax.data.sparse.PATTERNS`."""
-    if pattern == "uniform":
-        return uniform_sparse(gt, num, rng)
-    if pattern == "scanlines":
-        return scanline_sparse(gt, num, rng)
-    if pattern == "keypoints":
-        return keypoint_sparse(gt, rgb, num, rng)
-    raise UsageError(f"pattern must be one of {PATTERNS}, got {pattern!r}")
-
-
 # ============================================================================ protocol 3: LiDAR rings
 @dataclasses.dataclass(frozen=True)
 class LidarAlignment:
@@ -609,7 +598,7 @@ class _Sweep:
 def run_robustness(checkpoint, out_dir, *, dataset: str | None = None, data_path=None, height: int = 0,
                    width: int = 0, quick: bool = False, settings: Settings | None = None,
                    max_frames: int | None = None, seed: int = 0, lidar: str = "auto",
-                   baselines: Sequence[str] = ev.BASELINE_METHODS, depth_scale: float = 256.0,
+                   baselines: Sequence[str] = ev.BASELINE_METHODS, depth_scale: float | None = None,
                    command: str | None = None, verbose: bool = True) -> dict:
     """Run every protocol on ``checkpoint`` (a :class:`~prjax.checkpoint.Checkpoint` or a path) and write
     ``robustness.md``, ``robustness.json`` and the plots into ``out_dir``; returns the JSON dict.
@@ -627,7 +616,8 @@ def run_robustness(checkpoint, out_dir, *, dataset: str | None = None, data_path
     if unknown:
         raise UsageError(f"unknown baselines {unknown}; expected some of {tuple(bl.BASELINES)}")
     ck = checkpoint if isinstance(checkpoint, Checkpoint) else load_checkpoint(checkpoint)
-    cfg = ev.prepare_data_config(copy.deepcopy(ck.config), dataset, data_path, height, width)
+    cfg = ev.prepare_data_config(copy.deepcopy(ck.config), dataset, data_path, height, width,
+                                 depth_scale=depth_scale)
     n_frames = st.max_frames if max_frames is None else int(max_frames)
     if n_frames < 0:
         raise UsageError(f"--max_frames must be >= 0 (0 = all frames), got {n_frames}")
@@ -635,7 +625,7 @@ def run_robustness(checkpoint, out_dir, *, dataset: str | None = None, data_path
     units = ev.table_units(cfg.data, cfg.model)
     max_depth = float(cfg.get("eval_max_depth", 0.0) or 0.0) or None
     out = absolute(out_dir)
-    ds = ev.make_eval_dataset(cfg, 0, depth_scale)
+    ds = ev.make_eval_dataset(cfg)
     indices = select_frames(len(ds), n_frames, seed)
     scorer = _Scorer(ck, baselines, max_depth)
     methods = scorer.methods

@@ -148,3 +148,149 @@ def test_two_depth_files_for_one_frame_are_refused(tmp_path):
     (tmp_path / "sparse" / "f0.png").unlink()
     assert FolderDataset(tmp_path).frames[0][1].name == "f0.npy"
     assert match_frames(tmp_path / "image", tmp_path / "sparse")[0][1].name == "f0.npy"
+
+
+# ============================================================ RGB-D recordings: rgb/ + gt/, no sparse/
+def _holey(depth, index):
+    """Stripe-shaped holes like a reprojected depth sensor's (every 4th column block), as on the HoloLens."""
+    d = depth.copy()
+    d[:, (np.arange(d.shape[1]) // 3) % 4 == index % 4] = 0
+    return d
+
+
+def _recording(root, n=6, h=64, w=96, scale=1000.0):
+    """rgb/ + gt/ (millimetre PNGs with holes) + one K.txt: an RGB-D recording as a user has it."""
+    K = None
+    for i in range(n):
+        rgb, _, depth, K = _frame(h, w, index=i)
+        depth = np.minimum(_holey(depth, i), 60.0)
+        _write(root, f"{i:05d}", rgb, None, depth, rgb_dir="rgb", scale=scale)
+    np.savetxt(root / "K.txt", K.reshape(1, 9))
+    return K
+
+
+def _rec_ds(root, **kw):
+    args = dict(depth_scale=1000.0, sparse="uniform", num_sparse=50)
+    args.update(kw)
+    return FolderDataset(root, **args)
+
+
+def test_recording_draws_points_from_its_ground_truth(tmp_path):
+    K = _recording(tmp_path)
+    tr = _rec_ds(tmp_path, train=True, seed=3, density_range=(0.01, 0.05), patterns=("uniform", "scanlines"))
+    assert len(tr) == 6 and tr.has_gt and tr.sparse_source == "patterns"
+    a, b, c = tr.get(2, 0), tr.get(2, 0), tr.get(2, 1)
+    np.testing.assert_array_equal(a["sparse"], b["sparse"])             # deterministic per (frame, epoch)
+    assert not np.array_equal(a["sparse"], c["sparse"])                  # a new draw each epoch
+    np.testing.assert_array_equal(_rec_ds(tmp_path, train=True, seed=3, density_range=(0.01, 0.05),
+                                          patterns=("uniform", "scanlines")).get(2, 1)["sparse"], c["sparse"])
+    for s in (a, c):
+        on = s["sparse"] > 0
+        assert on.sum() >= 8 and np.array_equal(s["sparse"][on], s["gt"][on])  # points only where gt has a value
+    n = [int((tr.get(i, e)["sparse"] > 0).sum()) for i in range(6) for e in range(3)]
+    assert min(n) >= 8 and max(n) <= 0.05 * 64 * 96 * 1.01 and len(set(n)) > 3          # densities vary
+    np.testing.assert_allclose(a["K"], K, rtol=1e-5)                     # K.txt is every frame's K
+    va = _rec_ds(tmp_path)                                               # evaluation draws: fixed, num_sparse
+    np.testing.assert_array_equal(va.get(1, 0)["sparse"], va.get(1, 7)["sparse"])
+    assert int((va.get(1)["sparse"] > 0).sum()) == 50
+    assert va.get(1)["gt"].max() <= 60.0 and (va.get(1)["gt"] == 0).mean() > 0.2       # millimetres, holes kept
+    lines = _rec_ds(tmp_path, eval_pattern="scanlines").get(1)["sparse"][..., 0] > 0
+    assert lines.any(axis=1).sum() < 15                                  # a line-like evaluation pattern
+
+
+def test_recording_split_by_name(tmp_path):
+    _recording(tmp_path, n=8)
+    names = lambda ds: [ds.name(i) for i in range(len(ds))]              # noqa: E731
+    assert names(_rec_ds(tmp_path, frames=("00001-00003",))) == ["00001", "00002", "00003"]
+    assert names(_rec_ds(tmp_path, frames=("00000", "0000[67]"))) == ["00000", "00006", "00007"]
+    assert names(_rec_ds(tmp_path, exclude=("00002-00007",))) == ["00000", "00001"]
+    with pytest.raises(DataError, match="'00009-00012' matches no frame"):
+        _rec_ds(tmp_path, frames=("00009-00012",))
+    from prjax.config import base_config
+    from prjax.data.pipeline import make_dataset
+    c = base_config()
+    c.data.update_from_flattened_dict({"dataset": "folder", "path": str(tmp_path), "depth_scale": 1000.0,
+                                       "train_frames": ("00000-00004",), "height": 0, "width": 0})
+    assert names(make_dataset(c.data, "train", 0)) == ["00000", "00001", "00002", "00003", "00004"]
+    assert names(make_dataset(c.data, "val", 0)) == ["00005", "00006", "00007"]     # the rest
+    c.data.val_frames = ("00007",)
+    assert names(make_dataset(c.data, "val", 0)) == ["00007"]
+    assert len(make_dataset(c.data, "train", 0)) == 5
+
+
+def test_recording_augmentation_and_working_size(tmp_path):
+    K = _recording(tmp_path, h=72, w=108)
+    ds = _rec_ds(tmp_path, train=True, augment=True, height=40, width=48, long_side=96)
+    seen_zoom = False
+    for e in range(6):
+        s = ds.get(0, e)
+        assert s["rgb"].shape == (40, 48, 3) and s["gt"].shape == (40, 48, 1)
+        assert 0 <= s["rgb"].min() and s["rgb"].max() <= 1
+        f = 96 / 108                                                     # the working size: 64x96
+        seen_zoom |= s["K"][0, 0] > K[0, 0] * f * 1.02                   # zoomed in: fx grows with s
+        assert K[0, 0] * f * 0.99 <= s["K"][0, 0] <= K[0, 0] * f * 1.51
+        on = s["sparse"] > 0
+        assert np.array_equal(s["sparse"][on], s["gt"][on])              # points follow the warped depth
+    assert seen_zoom
+    flips = _rec_ds(tmp_path, train=True, augment=True, long_side=96, aug_scale=False, aug_rotate=False,
+                    aug_color=False)                                    # the window is the whole frame
+    ref = _rec_ds(tmp_path, long_side=96).get(0)
+    kinds = set()
+    for e in range(8):
+        s = flips.get(0, e)
+        if np.array_equal(s["gt"], ref["gt"]):
+            kinds.add("same")
+        elif np.array_equal(s["gt"], ref["gt"][:, ::-1]):
+            kinds.add("mirrored")
+            np.testing.assert_allclose(s["K"][0, 2], 95 - ref["K"][0, 2], rtol=1e-5)
+            np.testing.assert_allclose(s["rgb"], ref["rgb"][:, ::-1])
+    assert kinds == {"same", "mirrored"}
+    plain = _rec_ds(tmp_path, train=True, augment=False, height=40, width=48, long_side=96).get(0, 0)
+    assert plain["gt"].shape == (40, 48, 1)
+    full = _rec_ds(tmp_path, long_side=96).get(0)
+    assert full["rgb"].shape == (64, 96, 3)                              # long side 96, aspect kept
+    np.testing.assert_allclose(full["K"][0, 0], K[0, 0] * 96 / 108, rtol=1e-5)
+
+
+def test_recording_unit_checks_fire(tmp_path, capsys):
+    _recording(tmp_path)                                                 # millimetre PNGs ...
+    FolderDataset(tmp_path, sparse="uniform")                            # ... read with the default 256
+    err = capsys.readouterr().err
+    assert "warning: 6 of 6 depth PNG(s) look like millimetres" in err and "--depth_scale 1000" in err
+    _rec_ds(tmp_path)
+    assert "warning" not in capsys.readouterr().err
+    far = tmp_path / "far"
+    rgb, _, depth, _ = _frame()
+    _write(far, "a", rgb, None, np.full_like(depth, 200.0), rgb_dir="rgb", scale=256.0)
+    with pytest.raises(DataError, match="median point 200 m away"):
+        FolderDataset(far)
+
+
+def test_holdout_scores_on_held_out_points():
+    from prjax.data.pipeline import Holdout
+    from prjax.data.sparse import holdout_split
+
+    sp = np.zeros((40, 50, 1), np.float32)
+    idx = np.random.default_rng(0).choice(2000, 300, replace=False)
+    sp.reshape(-1)[idx] = np.linspace(1, 5, 300)
+    rest, held = holdout_split(sp, 0.2, np.random.default_rng(1))
+    assert int((held > 0).sum()) == 60 and int((rest > 0).sum()) == 240
+    assert not ((rest > 0) & (held > 0)).any()
+    np.testing.assert_array_equal(rest + held, sp)
+    one = np.zeros_like(sp)
+    one[3, 4] = 2.0
+    assert (holdout_split(one, 0.9, np.random.default_rng(0))[0] > 0).sum() == 1   # one point stays an input
+
+    class One:
+        def __len__(self):
+            return 2
+
+        def get(self, i, epoch=0):
+            return {"rgb": np.zeros((40, 50, 3), np.float32), "sparse": sp, "gt": np.zeros_like(sp),
+                    "K": np.eye(3, dtype=np.float32), "name": str(i)}
+    h = Holdout(One(), 0.25, seed=4)
+    a, b = h.get(0), h.get(1)
+    assert int((a["gt"] > 0).sum()) == 75 and np.array_equal(h.get(0)["gt"], a["gt"])
+    assert not np.array_equal(a["gt"], b["gt"])                           # seeded by frame
+    with pytest.raises(DataError, match="holdout fraction"):
+        Holdout(One(), 1.0)

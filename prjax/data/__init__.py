@@ -36,3 +36,6 @@ raises :class:`prjax.errors.DataError` (a ``ValueError``) naming the file.
 """
 
 BATCH_KEYS = ("rgb", "sparse", "gt", "K")
+# Stacked when the samples carry them: ``prior`` (H, W, 1), the host's linear interpolation of the
+# points that ``model.prior_fill="linear"`` feeds the prior branch (:class:`pipeline.LinearPrior`).
+OPTIONAL_KEYS = ("prior",)

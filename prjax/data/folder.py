@@ -1,13 +1,34 @@
-"""The user's own frames: a folder of RGB images with sparse depth beside them.
+"""The user's own frames: a folder of RGB images with sparse depth and / or ground truth beside them.
 
 Layout (frames matched by file stem; the first folder name found of each row is used)::
 
     <path>/
       image/ | rgb/                        <stem>.png | .jpg | .jpeg    colour image
-      sparse/ | velodyne_raw/              <stem>.png | .npy            sparse depth (required)
-      gt/ | groundtruth/ | groundtruth_depth/   <stem>.png | .npy       ground truth (optional)
+      sparse/ | velodyne_raw/              <stem>.png | .npy            sparse depth (or drawn from gt/, below)
+      gt/ | groundtruth/ | groundtruth_depth/   <stem>.png | .npy       ground truth (optional with sparse/)
       intrinsics/                          <stem>.txt                   9 numbers of K, row by row (optional)
       K.txt | intrinsics.txt               one K for every frame (optional)
+
+The sparse input: a folder's ``sparse/`` when it has one; a folder without one (an RGB-D
+recording: RGB plus a dense or semi-dense depth map) has its points drawn from ``gt/``
+(``sparse``, ``config.data.sparse``: ``"lidar"`` simulates a scan of ``gt/`` with K, anything
+else draws the patterns below). The draws are those of the synthetic data (:func:`prjax.data.sparse.draw_training_sparse`):
+training frames get ``num_sparse`` points, or a density from ``density_range``, in a pattern of
+``patterns``, seeded by (seed, frame, epoch), so a resumed run sees the same draws; validation
+frames get ``num_sparse`` points in ``eval_pattern`` from :func:`prjax.data.sparse.eval_rng`
+(seed, frame), the same in every evaluation. Holes (0) in the ground truth are no measurement:
+no point is drawn there and no loss or metric counts them.
+
+A split by name (``frames`` / ``exclude``; ``config.data.train_frames`` / ``val_frames``): each
+entry is a frame name (file stem), a range ``first-last`` (inclusive, in sorted-name order; numbers
+of one width sort as numbers) or a glob (``seq1_*``); an entry that matches no frame is an error.
+
+Training augmentation (``augment``, the paper's NYU recipe after sparse-to-dense,
+:func:`prjax.data.io.scale_rotate_crop`): zoom s in [1, 1.5] (depth / s), rotation in [-5, 5] deg,
+a random window of (height, width), horizontal flip, colour jitter; each switchable. With a given
+``sparse/`` map only the flip and an integer crop apply (a resampled map would invent points).
+``long_side`` > 0 first resizes every frame so its long side has that many pixels (RGB area,
+depth nearest, K scaled), e.g. to train at the working size of ``model.inference_max_side``.
 
 Depth PNGs are 16-bit, metres = value / ``depth_scale`` (256 as KITTI; 1000 for
 millimetre PNGs); ``.npy`` files hold float metres (NaN / inf read as 0).  0 = no
@@ -23,7 +44,7 @@ file of an image has its stem, or its stem with KITTI's folder infix (``_image_`
 Units (:mod:`prjax.data.units`): every frame read is checked against its ground truth and
 for implausible depths (DataError); the dataset reads up to ``UNIT_CHECK_FRAMES`` frames,
 spread over the folder, when it is built, so a wrong ``depth_scale`` stops or warns before
-anything runs.
+anything runs (without ``sparse/`` the ground-truth PNGs are what the millimetre rule looks at).
 
 KITTI's ``lidar_frames`` (image/, velodyne_raw/, intrinsics/) reads as such a
 folder.  ``load_frame`` reads one (rgb, sparse[, gt]) triple by file names.
@@ -32,13 +53,16 @@ With ``height`` / ``width`` set, frames are cropped to that size (``crop`` =
 """
 from __future__ import annotations
 
+import fnmatch
 import pathlib
 
 import numpy as np
 
 from prjax.data import units
-from prjax.data.io import (IMAGE_EXTS, check_same_size, crop_intrinsics, crop_offsets, make_sample,
-                           read_depth_counted, read_intrinsics_txt, read_rgb)
+from prjax.data.io import (IMAGE_EXTS, check_same_size, color_jitter, crop_intrinsics, crop_offsets, flip_intrinsics,
+                           make_sample, read_depth, read_depth_counted, read_intrinsics_txt, read_rgb, resize_frame,
+                           scale_rotate_crop, working_size)
+from prjax.data.sparse import PATTERNS, draw_training_sparse, eval_rng, lidar_sparse, pattern_sparse
 from prjax.errors import DataError
 from prjax.paths import absolute
 
@@ -144,56 +168,117 @@ def _find(folder: pathlib.Path, stem: str, exts) -> pathlib.Path | None:
     return None
 
 
+def _range_key(name: str):
+    """Sort key of a frame name in ranges: numbers of one width compare as numbers, the rest as text."""
+    return (0, int(name), "") if name.isdigit() else (1, 0, name)
+
+
+def select_frames(stems, spec, what: str = "frames") -> set:
+    """The names of ``stems`` that ``spec`` selects (module docstring: names, ``first-last`` ranges,
+    globs); DataError for an entry that selects nothing (a typo would otherwise empty a split)."""
+    stems = list(stems)
+    chosen: set = set()
+    for item in spec:
+        item = str(item).strip()
+        if not item:
+            continue
+        if item in stems:
+            hit = {item}
+        elif any(ch in item for ch in "*?["):
+            hit = set(fnmatch.filter(stems, item))
+        elif item.count("-") == 1:
+            lo, hi = (_range_key(x.strip()) for x in item.split("-"))
+            hit = {n for n in stems if lo <= _range_key(n) <= hi}
+        else:
+            hit = set()
+        if not hit:
+            raise DataError(f"{what}: {item!r} matches no frame (names such as {', '.join(stems[:3])}; a range "
+                            "is first-last, inclusive)")
+        chosen |= hit
+    return chosen
+
+
 def check_units(frames, depth_scale: float = 256.0, max_frames: int = UNIT_CHECK_FRAMES) -> None:
     """Read up to ``max_frames`` (rgb, sparse, gt) triples spread over ``frames`` and apply the unit
     rules of :mod:`prjax.data.units`: DataError when one frame is clearly wrong, one warning line
-    on stderr when some look like millimetres read with a smaller scale."""
+    on stderr when some look like millimetres read with a smaller scale (``sparse`` None: the
+    ground truth is looked at instead)."""
     if not frames:
         return
     idx = sorted({int(i) for i in np.round(np.linspace(0, len(frames) - 1, min(max_frames, len(frames))))})
     evidence = []
     for i in idx:
         rgb, sp, gt = frames[i][:3]
+        if sp is None:
+            depth = read_depth(gt, depth_scale)
+            units.check_frame(None, depth, sparse_path=None, gt_path=gt, scale=depth_scale)
+            evidence.append(units.frame_evidence(depth, gt, depth_scale))
+            continue
         st: dict = {}
         load_frame(rgb, sp, gt, depth_scale, K=np.eye(3), stats=st)
         evidence.append(st["units"])
-    units.warn_units(evidence, depth_scale)
+    units.warn_units(evidence, depth_scale, what="depth" if frames[idx[0]][1] is None else "sparse depth")
+
+
+SPARSE_SOURCES = ("given", "uniform", "lidar")
+AUG_SCALE = (1.0, 1.5)      # the NYU recipe: zoom range, rotation (deg), colour jitter strength
+AUG_ROTATE = 5.0
 
 
 class FolderDataset:
     """Frames of a folder (see the module docstring); dataset protocol len / get(index, epoch).
 
     ``check_depth_units``: read a few frames now for the unit rules (:func:`check_units`); every
-    frame read later still gets the per-frame checks of :func:`load_frame`.
+    frame read later still gets the per-frame checks of :func:`load_frame`. ``train``: the
+    training split (new sparse draws and augmentation every epoch); otherwise evaluation draws.
     """
 
     def __init__(self, path, depth_scale: float = 256.0, height: int | None = None, width: int | None = None,
                  crop: str = "center", K=None, max_samples: int = 0, require_gt: bool = False,
-                 check_depth_units: bool = True):
+                 check_depth_units: bool = True, *, frames=(), exclude=(), train: bool = False, seed: int = 0,
+                 sparse: str = "given", num_sparse: int = 500, density_range=(0.0, 0.0), patterns=("uniform",),
+                 eval_pattern: str = "uniform", long_side: int = 0, augment: bool = False,
+                 aug_scale: bool = True, aug_rotate: bool = True, aug_flip: bool = True, aug_color: bool = True):
         self.root = absolute(path)
         if not self.root.is_dir():
             raise DataError(f"folder not found: {self.root}")
+        if sparse not in SPARSE_SOURCES:
+            raise DataError(f"sparse input {sparse!r}: expected one of {SPARSE_SOURCES}")
+        if not (depth_scale > 0 and np.isfinite(depth_scale)):
+            raise DataError(f"depth_scale must be a positive number (16-bit PNG value per metre), got {depth_scale}")
         rgb_dir = _first_dir(self.root, RGB_DIRS)
         sparse_dir = _first_dir(self.root, SPARSE_DIRS)
-        if rgb_dir is None or sparse_dir is None:
-            raise DataError(f"folder {self.root} needs an image/ (or rgb/) and a sparse/ (or velodyne_raw/) "
-                            f"sub-folder with frames matched by file stem")
         gt_dir = _first_dir(self.root, GT_DIRS)
+        if rgb_dir is None or (sparse_dir is None and gt_dir is None):
+            raise DataError(f"folder {self.root} needs an image/ (or rgb/) sub-folder and a sparse/ (or "
+                            f"velodyne_raw/) or a gt/ one (the points are then drawn from it), with frames "
+                            "matched by file stem")
         if require_gt and gt_dir is None:
             raise DataError(f"folder {self.root} has no gt/ sub-folder but ground truth is required")
+        self.draw = sparse_dir is None
         k_dir = self.root / "intrinsics" if (self.root / "intrinsics").is_dir() else None
         k_all = next((self.root / n for n in ("K.txt", "intrinsics.txt") if (self.root / n).is_file()), None)
         images = sorted(p for p in rgb_dir.iterdir() if p.suffix.lower() in IMAGE_EXTS and p.is_file())
         if not images:
             raise DataError(f"empty folder: no images ({'/'.join(IMAGE_EXTS)}) in {rgb_dir}")
+        stems = [p.stem for p in images]
+        if frames or exclude:
+            keep = select_frames(stems, frames, "frames") if frames else set(stems)
+            keep -= select_frames(stems, exclude, "excluded frames") if exclude else set()
+            images = [p for p in images if p.stem in keep]
+            if not images:
+                raise DataError(f"no frame of {rgb_dir} is left by the selection frames={tuple(frames)} "
+                                f"exclude={tuple(exclude)}")
         self.frames = []
-        sparse_files = DepthFiles(sparse_dir)
+        sparse_files = DepthFiles(sparse_dir) if sparse_dir is not None and not self.draw else None
         gt_files = DepthFiles(gt_dir) if gt_dir is not None else None
         for img in images:
-            sp = sparse_files.find(img.stem)
-            if sp is None:
-                raise DataError(f"no sparse depth for {img.name}: expected {sparse_dir / (img.stem + '.png')} "
-                                f"or .npy")
+            sp = None
+            if sparse_files is not None:
+                sp = sparse_files.find(img.stem)
+                if sp is None:
+                    raise DataError(f"no sparse depth for {img.name}: expected {sparse_dir / (img.stem + '.png')} "
+                                    f"or .npy")
             gt = None
             if gt_files is not None:
                 gt = gt_files.find(img.stem)
@@ -208,16 +293,88 @@ class FolderDataset:
         self.height, self.width, self.crop = height, width, crop
         self.K = None if K is None else np.asarray(K, np.float32)
         self.has_gt = gt_dir is not None
+        self.sparse_source = "given" if not self.draw else ("lidar" if sparse == "lidar" else "patterns")
+        self.train, self.seed, self.num_sparse = bool(train), int(seed), int(num_sparse)
+        self.density_range, self.patterns = tuple(float(x) for x in density_range), tuple(patterns)
+        bad = [p for p in self.patterns + (eval_pattern,) if p not in PATTERNS]
+        if bad or not self.patterns:
+            raise DataError(f"sparse patterns must be a non-empty subset of {PATTERNS}, got {self.patterns} / "
+                            f"{eval_pattern!r}")
+        self.eval_pattern, self.long_side = eval_pattern, int(long_side or 0)
+        self.augment = bool(augment) and self.train
+        self.aug = dict(scale=bool(aug_scale), rotate=bool(aug_rotate), flip=bool(aug_flip), color=bool(aug_color))
+        if self.draw and self.num_sparse <= 0 and not (self.train and self.density_range[1] > 0):
+            raise DataError(f"drawing the sparse input needs num_sparse > 0, got {num_sparse}")
         if check_depth_units:
             check_units(self.frames, self.depth_scale)
 
     def __len__(self) -> int:
         return len(self.frames)
 
-    def get(self, index: int, epoch: int = 0) -> dict:
+    def name(self, index: int) -> str:
+        return self.frames[index][0].stem
+
+    def _read(self, index: int):
         img, sp, gt, kf = self.frames[index]
         K = self.K if self.K is not None else kf
-        return load_frame(img, sp, gt, self.depth_scale, K, self.height, self.width, self.crop, name=img.stem)
+        if sp is not None:
+            s = load_frame(img, sp, gt, self.depth_scale, K, name=img.stem)
+            return s["rgb"], s["sparse"][..., 0], s["gt"][..., 0], s["K"]
+        rgb = read_rgb(img)
+        depth = read_depth(gt, self.depth_scale)
+        check_same_size(rgb, depth, "ground truth", gt)
+        units.check_frame(None, depth, sparse_path=None, gt_path=gt, scale=self.depth_scale)
+        if K is None:
+            K = default_intrinsics(*rgb.shape[:2])
+        elif isinstance(K, (str, pathlib.Path)):
+            K = read_intrinsics_txt(K)
+        return rgb.astype(np.float32) * np.float32(1 / 255.0), None, depth, np.asarray(K, np.float32).reshape(3, 3)
+
+    def get(self, index: int, epoch: int = 0) -> dict:
+        rgb, sparse, gt, K = self._read(index)
+        name = self.name(index)
+        if self.long_side:
+            size = working_size(*gt.shape, self.long_side)
+            rgb, maps, K = resize_frame(rgb, [gt] if sparse is None else [gt, sparse], K, size)
+            gt, sparse = maps[0], (None if sparse is None else maps[1])
+        h, w = gt.shape
+        H, W = int(self.height or h), int(self.width or w)
+        if self.train:
+            rng = np.random.default_rng(np.random.SeedSequence([self.seed, 5, int(index), int(epoch)]))
+        else:
+            rng = eval_rng(index, self.seed)
+        if self.augment:
+            given = sparse is not None
+            s = rng.uniform(*AUG_SCALE) if self.aug["scale"] and not given else 1.0
+            angle = rng.uniform(-AUG_ROTATE, AUG_ROTATE) if self.aug["rotate"] and not given else 0.0
+            flip = bool(rng.random() < 0.5) if self.aug["flip"] else False
+            if H > h or W > w:
+                raise DataError(f"frame {name} ({w}x{h}) is smaller than the training crop {W}x{H} (W x H)")
+            hw, ww = (H - 1) / (2 * s), (W - 1) / (2 * s)        # half the window, in source pixels
+            centre = (rng.uniform(ww, max(ww, w - 1 - ww)), rng.uniform(hw, max(hw, h - 1 - hw)))
+            rgb_c, gt_c, K_c = scale_rotate_crop(rgb, gt, K, (H, W), s, angle, centre)
+            if given:
+                sparse = scale_rotate_crop(rgb, sparse, K, (H, W), 1.0, 0.0, centre)[1]
+            rgb, gt, K = rgb_c, gt_c, K_c
+            if flip:
+                rgb, gt, K = rgb[:, ::-1], gt[:, ::-1], flip_intrinsics(K, W)
+                sparse = None if sparse is None else sparse[:, ::-1]
+            if self.aug["color"]:
+                rgb = color_jitter(rgb, rng)
+        elif (H, W) != (h, w):
+            rgb, sp_c, gt, K = _crop((rgb, gt if sparse is None else sparse, gt, K), H, W, self.crop,
+                                     self.frames[index][0])
+            sparse = None if sparse is None else sp_c
+        gt = np.ascontiguousarray(gt, np.float32)
+        if sparse is None:
+            if self.sparse_source == "lidar":
+                sparse = lidar_sparse(gt, K, rng)
+            elif self.train:
+                sparse = draw_training_sparse(gt, rgb, rng, num=self.num_sparse, density_range=self.density_range,
+                                              patterns=self.patterns)
+            else:
+                sparse = pattern_sparse(self.eval_pattern, gt, rgb, self.num_sparse, rng)
+        return make_sample(rgb, sparse, gt, K, name)
 
     def __getitem__(self, index: int) -> dict:
         return self.get(index)

@@ -200,6 +200,62 @@ def crop_offsets(h: int, w: int, height: int, width: int, mode: str = "center",
     return y0, x0
 
 
+def working_size(h: int, w: int, max_side: int) -> tuple[int, int]:
+    """The size an (h, w) frame is worked on when its long side may have at most ``max_side`` pixels
+    (``model.inference_max_side``, ``data.resize_long_side``): its own, or scaled so its long side is
+    ``max_side`` (the aspect kept, multiples of 4)."""
+    if not max_side or max(h, w) <= max_side:
+        return h, w
+    f = max_side / max(h, w)
+    return max(4, int(round(h * f / 4)) * 4), max(4, int(round(w * f / 4)) * 4)
+
+
+def resize_frame(rgb: np.ndarray, depth_maps, K: np.ndarray, size) -> tuple:
+    """(rgb, [depth maps], K) resized to ``size`` = (h, w): RGB area-averaged when shrinking (bilinear when
+    growing), depth maps nearest neighbour (holes and edges are not blended), K scaled (pixel centres)."""
+    h0, w0 = rgb.shape[:2]
+    h, w = int(size[0]), int(size[1])
+    if (h, w) == (h0, w0):
+        return rgb, list(depth_maps), K
+    shrink = h * w < h0 * w0
+    rgb = cv2.resize(rgb, (w, h), interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
+    depth_maps = [cv2.resize(d, (w, h), interpolation=cv2.INTER_NEAREST) for d in depth_maps]
+    return rgb, depth_maps, scale_intrinsics(K, w / w0, h / h0)
+
+
+def scale_rotate_crop(rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, size, scale: float = 1.0,
+                      angle: float = 0.0, centre=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The (H, W) = ``size`` window of ``rgb`` / ``depth`` centred on ``centre`` (x, y in source pixels;
+    default the image centre) after a zoom by ``scale`` and a rotation by ``angle`` degrees about that
+    centre: the augmentation of sparse-to-dense / PR-Net on NYU (one affine warp, bilinear for RGB,
+    nearest for depth, 0 outside). Depth is divided by ``scale`` (a zoom by s looks like a scene s times
+    closer); K follows the zoom and the window (the small rotation is not representable in K: fx, fy
+    are unchanged by it, the principal point moves with the warp). Without zoom and rotation the
+    window is an exact crop (no resampling) at the integer offset nearest the centre."""
+    H, W = int(size[0]), int(size[1])
+    h, w = depth.shape[:2]
+    if scale == 1.0 and angle == 0.0:
+        if centre is None:
+            y0, x0 = (h - H) // 2, (w - W) // 2
+        else:
+            x0 = int(np.clip(round(centre[0] - (W - 1) / 2), 0, w - W))
+            y0 = int(np.clip(round(centre[1] - (H - 1) / 2), 0, h - H))
+        return rgb[y0:y0 + H, x0:x0 + W], depth[y0:y0 + H, x0:x0 + W], crop_intrinsics(K, x0, y0)
+    c = ((w - 1) / 2.0, (h - 1) / 2.0) if centre is None else (float(centre[0]), float(centre[1]))
+    M = cv2.getRotationMatrix2D(c, angle, scale)
+    M[0, 2] += (W - 1) / 2.0 - c[0]
+    M[1, 2] += (H - 1) / 2.0 - c[1]
+    rgb = cv2.warpAffine(rgb, M, (W, H), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+    depth = cv2.warpAffine(depth, M, (W, H), flags=cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT,
+                           borderValue=0) / np.float32(scale)
+    pp = M @ np.array([K[0, 2], K[1, 2], 1.0])
+    K = np.array(K, np.float32, copy=True)
+    K[0, 0] *= scale
+    K[1, 1] *= scale
+    K[0, 2], K[1, 2] = pp
+    return rgb, depth, K
+
+
 def make_sample(rgb: np.ndarray, sparse: np.ndarray, gt: np.ndarray, K: np.ndarray, name: str) -> dict:
     """Assemble a Sample dict (rgb uint8 or float -> float32 [0, 1]; depth maps -> (H, W, 1))."""
     if rgb.dtype == np.uint8:

@@ -37,7 +37,7 @@ import h5py
 import numpy as np
 
 from prjax.data.io import (check_metres, check_same_size, color_jitter, flip_intrinsics, make_sample,
-                           scale_intrinsics)
+                           scale_intrinsics, scale_rotate_crop)
 from prjax.errors import DataError
 from prjax.paths import absolute
 from prjax.data.sparse import eval_rng, uniform_sparse
@@ -139,26 +139,7 @@ class NYUDataset:
             rng = eval_rng(index, self.seed)
             s, angle, flip = 1.0, 0.0, False
 
-        if s != 1.0 or angle != 0.0:
-            c_src = ((rw - 1) / 2.0, (rh - 1) / 2.0)
-            M = cv2.getRotationMatrix2D(c_src, angle, s)
-            M[0, 2] += (W - 1) / 2.0 - c_src[0]
-            M[1, 2] += (H - 1) / 2.0 - c_src[1]
-            rgb = cv2.warpAffine(rgb, M, (W, H), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
-            depth = cv2.warpAffine(depth, M, (W, H), flags=cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT,
-                                   borderValue=0) / np.float32(s)
-            pp = M @ np.array([K[0, 2], K[1, 2], 1.0])
-            K = K.copy()
-            K[0, 0] *= s
-            K[1, 1] *= s
-            K[0, 2], K[1, 2] = pp
-        else:
-            y0, x0 = (rh - H) // 2, (rw - W) // 2
-            rgb = rgb[y0:y0 + H, x0:x0 + W]
-            depth = depth[y0:y0 + H, x0:x0 + W]
-            K = K.copy()
-            K[0, 2] -= x0
-            K[1, 2] -= y0
+        rgb, depth, K = scale_rotate_crop(rgb, depth, K, (H, W), s, angle)
         rgb = rgb.astype(np.float32) * np.float32(1 / 255.0)
         if flip:
             rgb = rgb[:, ::-1]

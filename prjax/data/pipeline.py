@@ -45,10 +45,12 @@ from collections import deque
 
 import numpy as np
 
-from prjax.data import BATCH_KEYS
+from prjax.baselines import linear_fill
+from prjax.data import BATCH_KEYS, OPTIONAL_KEYS
 from prjax.data.folder import FolderDataset
 from prjax.data.kitti import KITTIDataset
 from prjax.data.nyu import NYUDataset
+from prjax.data.sparse import holdout_split
 from prjax.data.synthetic import SyntheticDataset
 from prjax.errors import DataError
 from prjax.paths import absolute
@@ -79,7 +81,8 @@ def _synthetic(c, split: str, seed: int):
                             sensor=bool(c.get("sensor_effects", False)),
                             appearance=bool(c.get("appearance_aug", False)), clutter=bool(c.get("clutter", False)),
                             rgb_dropout=float(c.get("rgb_dropout", 0.0)),
-                            zoom_range=tuple(c.get("zoom_range", (1.0, 1.0))))
+                            zoom_range=tuple(c.get("zoom_range", (1.0, 1.0))),
+                            eval_pattern=c.get("eval_pattern", "uniform"))
 
 
 def _nyu(c, split: str, seed: int):
@@ -101,8 +104,21 @@ def _kitti(c, split: str, seed: int):
 
 
 def _folder(c, split: str, seed: int):
-    return FolderDataset(_root(c), height=int(c.height) or None, width=int(c.width) or None,
-                         max_samples=0 if split == "train" else int(c.get("val_size", 0)))
+    train = split == "train"
+    train_frames, val_frames = tuple(c.get("train_frames", ())), tuple(c.get("val_frames", ()))
+    if train:
+        frames, exclude = train_frames, val_frames
+    else:
+        frames, exclude = (val_frames, ()) if val_frames else ((), train_frames)
+    aug = _augmentation(c, train)
+    return FolderDataset(_root(c), depth_scale=float(c.get("depth_scale", 256.0)), height=int(c.height) or None,
+                         width=int(c.width) or None, max_samples=0 if train else int(c.get("val_size", 0)),
+                         frames=frames, exclude=exclude, train=train, seed=seed, sparse=c.sparse,
+                         num_sparse=int(c.num_sparse), density_range=tuple(c.get("sparse_density_range", (0.0, 0.0))),
+                         patterns=tuple(c.get("sparse_patterns", ("uniform",))),
+                         eval_pattern=c.get("eval_pattern", "uniform"), long_side=int(c.get("resize_long_side", 0)),
+                         augment=aug["augment"], aug_scale=aug["aug_scale"], aug_rotate=aug["aug_rotate"],
+                         aug_flip=aug["aug_flip"], aug_color=aug["aug_color"])
 
 
 def _root(c) -> pathlib.Path:
@@ -128,8 +144,12 @@ def make_dataset(data_config, split: str, seed: int):
                when present, else ``data_depth_velodyne/val``, at the eval crop
                352 x width.  ``split`` may also be "selval" | "lidar" explicitly.  The sparse
                input is always read from disk (velodyne_raw); flip and colour jitter only.
-    folder:    ``FolderDataset(path, depth_scale=256, height, width)`` (centre crop when
-               height/width are set and the frames are larger).
+    folder:    ``FolderDataset(path, depth_scale, height, width, ...)``: the split by name
+               (``train_frames`` / ``val_frames``; validation = the frames not in train_frames when
+               val_frames is empty), sparse input read (``sparse="given"`` and a sparse/ folder) or
+               drawn from gt/ (``num_sparse``, ``sparse_density_range``, ``sparse_patterns``,
+               ``eval_pattern``), ``resize_long_side``, augmentation (train: random window of
+               height x width; val: centre crop when height/width are set and the frames are larger).
     ``val_size`` > 0 caps the number of validation frames for the file-based sources.
     """
     name = data_config.dataset
@@ -138,13 +158,58 @@ def make_dataset(data_config, split: str, seed: int):
     return DATASETS[name](data_config, split, seed)
 
 
-def pad_batch(batch: dict | None, rows: int, image_shape) -> tuple[dict, int]:
-    """``rgb``/``sparse``/``gt`` of a host batch padded to ``rows`` with empty frames (gt = 0, so they
-    count for no metric; sparse = 0) -> (padded batch, number of real rows). ``None`` = no rows."""
+class LinearPrior:
+    """A dataset whose samples also carry ``prior``: the Delaunay linear interpolation of their sparse points
+    (:func:`prjax.baselines.linear_fill`; zeros without points), what ``model.prior_fill="linear"`` feeds the
+    prior branch. Computed here on the host, in the data threads, as :func:`prjax.model.inference_fn` does
+    at inference, so training sees what inference sees."""
+
+    def __init__(self, dataset):
+        self.dataset = dataset
+
+    def __len__(self) -> int:
+        return len(self.dataset)
+
+    def get(self, index: int, epoch: int = 0) -> dict:
+        s = dict(self.dataset.get(index, epoch))
+        sp = s["sparse"]
+        s["prior"] = linear_fill(sp).reshape(sp.shape).astype(np.float32) if (sp > 0).any() else np.zeros_like(sp)
+        return s
+
+
+class Holdout:
+    """A dataset scored on held-out points (``--holdout F``, for sparse data without ground truth): a seeded
+    fraction F of each frame's valid sparse points becomes its ground truth and leaves its input
+    (:func:`prjax.data.sparse.holdout_split`; the draw depends on (seed, frame index) only)."""
+
+    TAG = 0x401D
+
+    def __init__(self, dataset, fraction: float, seed: int = 0):
+        if not 0.0 < float(fraction) < 1.0:
+            raise DataError(f"holdout fraction must be in (0, 1), got {fraction}")
+        self.dataset, self.fraction, self.seed = dataset, float(fraction), int(seed)
+
+    def __len__(self) -> int:
+        return len(self.dataset)
+
+    def get(self, index: int, epoch: int = 0) -> dict:
+        s = dict(self.dataset.get(index, epoch))
+        rng = np.random.default_rng(np.random.SeedSequence([self.seed, self.TAG, int(index)]))
+        s["sparse"], s["gt"] = holdout_split(s["sparse"], self.fraction, rng)
+        return s
+
+
+def pad_batch(batch: dict | None, rows: int, image_shape, with_prior: bool | None = None) -> tuple[dict, int]:
+    """``rgb``/``sparse``/``gt`` (and ``prior``: ``with_prior``, by default when the batch has one) of a
+    host batch padded to ``rows`` with empty frames (gt = 0, so they count for no metric; sparse = 0)
+    -> (padded batch, number of real rows). ``None`` = no rows."""
     h, w = image_shape
     n = 0 if batch is None else len(batch["rgb"])
     out = {}
-    for k, c in (("rgb", 3), ("sparse", 1), ("gt", 1)):
+    if with_prior is None:
+        with_prior = batch is not None and "prior" in batch
+    keys = (("rgb", 3), ("sparse", 1), ("gt", 1)) + ((("prior", 1),) if with_prior else ())
+    for k, c in keys:
         v = np.zeros((0, h, w, c), np.float32) if n == 0 else np.asarray(batch[k], np.float32)
         if n < rows:
             v = np.concatenate([v, np.zeros((rows - n, h, w, c), np.float32)])
@@ -164,7 +229,8 @@ def stack_samples(samples: list[dict]) -> dict:
                     f"cannot batch frames of different sizes: {first['name']} has {k} {first[k].shape}, "
                     f"{s['name']} has {s[k].shape}; crop them to one size (data.height / data.width) "
                     f"or use batch_size=1")
-    batch = {k: np.stack([s[k] for s in samples]).astype(np.float32, copy=False) for k in BATCH_KEYS}
+    keys = BATCH_KEYS + tuple(k for k in OPTIONAL_KEYS if k in first)
+    batch = {k: np.stack([s[k] for s in samples]).astype(np.float32, copy=False) for k in keys}
     batch["name"] = [s["name"] for s in samples]
     return batch
 

@@ -12,6 +12,11 @@ strong image corners (``cv2.goodFeaturesToTrack``: the points an SfM / visual
 odometry front end would triangulate, clustered on texture). :data:`PATTERNS`
 names the patterns a training config can mix (``config.data.sparse_patterns``).
 
+:func:`training_count` and :func:`draw_training_sparse` are the one place a training frame's
+sparse input is drawn from its ground truth (synthetic and folder data alike): a point count
+from a density range (or the fixed ``num_sparse``) and a pattern picked per frame;
+:func:`pattern_sparse` draws one named pattern.
+
 Evaluation draws use ``eval_rng(index, seed)`` so that every evaluation (and
 every dataset instance) sees the same sparse input for a given frame.
 """
@@ -19,6 +24,8 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
+
+from prjax.errors import UsageError
 
 PATTERNS = ("uniform", "scanlines", "keypoints")
 _EVAL_TAG = 0x5EA1  # separates evaluation streams from the training streams
@@ -169,3 +176,49 @@ def keypoint_sparse(gt: np.ndarray, rgb: np.ndarray, num: int, rng: np.random.Ge
         rest = np.where(out > 0, 0, d).astype(np.float32)
         out += uniform_sparse(rest, missing, rng)
     return out.reshape(shape)
+
+
+def pattern_sparse(pattern: str, gt: np.ndarray, rgb: np.ndarray, num: int, rng: np.random.Generator) -> np.ndarray:
+    """About ``num`` points of the valid ``gt`` in one of :data:`PATTERNS` (uniform, scanlines, keypoints)."""
+    if pattern == "uniform":
+        return uniform_sparse(gt, num, rng)
+    if pattern == "scanlines":
+        return scanline_sparse(gt, num, rng)
+    if pattern == "keypoints":
+        return keypoint_sparse(gt, rgb, num, rng)
+    raise UsageError(f"sparse pattern must be one of {PATTERNS}, got {pattern!r}")
+
+
+def training_count(rng: np.random.Generator, num: int, density_range, num_pixels: int) -> int:
+    """Points of one training frame: ``num``, or with ``density_range = (lo, hi)``, hi > 0, a density
+    log-uniform in [lo, hi] points per pixel times ``num_pixels`` (at least 8)."""
+    lo, hi = (float(x) for x in density_range)
+    if hi <= 0:
+        return int(num)
+    density = np.exp(rng.uniform(np.log(lo), np.log(hi)))
+    return max(8, int(round(density * num_pixels)))
+
+
+def draw_training_sparse(gt: np.ndarray, rgb: np.ndarray, rng: np.random.Generator, *, num: int,
+                         density_range=(0.0, 0.0), patterns=("uniform",)) -> np.ndarray:
+    """The sparse input of one training frame drawn from its ground truth: :func:`training_count` points
+    in a pattern picked uniformly from ``patterns`` (every draw from ``rng``, in that order)."""
+    count = training_count(rng, num, density_range, int(gt.shape[0]) * int(gt.shape[1]))
+    pattern = patterns[int(rng.integers(len(patterns)))]
+    return pattern_sparse(pattern, gt, rgb, count, rng)
+
+
+def holdout_split(sparse: np.ndarray, fraction: float, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """(input, held out) of a sparse map: ``round(fraction * n)`` of its ``n`` valid points, drawn without
+    replacement from ``rng``, become the held-out ground truth and leave the input (at least one point
+    stays in the input). Both have the shape of ``sparse``; 0 = no point. Evaluation without ground
+    truth (``--holdout``): the held-out points score a completion of the rest."""
+    flat = np.asarray(sparse, np.float32).reshape(-1)
+    valid = np.flatnonzero(flat > 0)
+    k = min(int(round(float(fraction) * valid.size)), max(valid.size - 1, 0))
+    held = np.zeros_like(flat)
+    if k > 0:
+        pick = valid[rng.choice(valid.size, size=k, replace=False)]
+        held[pick] = flat[pick]
+    rest = np.where(held > 0, 0.0, flat).astype(np.float32)
+    return rest.reshape(np.shape(sparse)), held.reshape(np.shape(sparse))

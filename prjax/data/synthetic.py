@@ -30,7 +30,7 @@ import numpy as np
 
 from prjax.data import sensor as sensor_lib
 from prjax.data.io import make_sample
-from prjax.data.sparse import PATTERNS, eval_rng, keypoint_sparse, lidar_sparse, scanline_sparse, uniform_sparse
+from prjax.data.sparse import PATTERNS, draw_training_sparse, eval_rng, lidar_sparse, pattern_sparse
 
 # NYU Depth V2 Kinect colour camera at 640x480 (MANIFEST / NYU toolbox).
 NYU_K = np.array([[518.8579, 0.0, 325.5824], [0.0, 519.4696, 253.7362], [0.0, 0.0, 1.0]], np.float32)
@@ -660,7 +660,8 @@ class SyntheticDataset:
       ``density * H * W`` points, ``density`` log-uniform in [lo, hi] (points per pixel),
       instead of ``num_sparse``;
     * ``patterns`` (train only): each frame draws its sparse pattern from these names of
-      :data:`prjax.data.sparse.PATTERNS` (uniform, scanlines, keypoints); validation is uniform;
+      :data:`prjax.data.sparse.PATTERNS` (uniform, scanlines, keypoints); validation draws
+      ``num_sparse`` points in ``eval_pattern`` (uniform by default);
     * ``sensor``: the depth (ground truth, and the sparse points drawn from it) is that of a
       structured-light sensor (:func:`prjax.data.sensor.structured_light`: noise, quantisation,
       holes); train frames get a new sensor draw every epoch, val frames a fixed one;
@@ -679,7 +680,8 @@ class SyntheticDataset:
     def __init__(self, scene: str = "indoor", size: int = 2048, height: int = 228, width: int = 304,
                  seed: int = 0, split: str = "train", sparse: str = "uniform", num_sparse: int = 500,
                  density_range=(0.0, 0.0), patterns=("uniform",), sensor: bool = False, appearance: bool = False,
-                 clutter: bool = False, rgb_dropout: float = 0.0, zoom_range=(1.0, 1.0)):
+                 clutter: bool = False, rgb_dropout: float = 0.0, zoom_range=(1.0, 1.0),
+                 eval_pattern: str = "uniform"):
         if scene not in ("indoor", "outdoor"):
             raise ValueError(f"scene must be 'indoor' or 'outdoor', got {scene!r}")
         if split not in SPLITS:
@@ -697,6 +699,9 @@ class SyntheticDataset:
         self.scene, self.size, self.height, self.width = scene, int(size), int(height), int(width)
         self.seed, self.split, self.sparse, self.num_sparse = int(seed), split, sparse, int(num_sparse)
         self.density_range, self.patterns = (lo, hi), tuple(patterns)
+        if eval_pattern not in PATTERNS:
+            raise ValueError(f"eval_pattern must be one of {PATTERNS}, got {eval_pattern!r}")
+        self.eval_pattern = eval_pattern
         if not 0.0 <= rgb_dropout <= 1.0:
             raise ValueError(f"rgb_dropout must be a probability, got {rgb_dropout}")
         self.sensor, self.appearance, self.clutter = bool(sensor), bool(appearance), bool(clutter)
@@ -714,13 +719,6 @@ class SyntheticDataset:
         if self.split == "train":
             return np.random.default_rng(np.random.SeedSequence([self.seed, 2, int(index), int(epoch)]))
         return eval_rng(index, self.seed)
-
-    def _count(self, rng) -> int:
-        lo, hi = self.density_range
-        if self.split != "train" or hi <= 0:
-            return self.num_sparse
-        density = np.exp(rng.uniform(np.log(lo), np.log(hi)))
-        return max(8, int(round(density * self.height * self.width)))
 
     def get(self, index: int, epoch: int = 0) -> dict:
         if not 0 <= index < self.size:
@@ -740,15 +738,11 @@ class SyntheticDataset:
             rgb = np.full_like(rgb, rng.uniform(0.1, 0.9))
         if self.sparse == "lidar":
             sparse = lidar_sparse(depth, K, rng)
+        elif self.split == "train":
+            sparse = draw_training_sparse(depth, rgb, rng, num=self.num_sparse, density_range=self.density_range,
+                                          patterns=self.patterns)
         else:
-            num = self._count(rng)
-            pattern = self.patterns[int(rng.integers(len(self.patterns)))] if self.split == "train" else "uniform"
-            if pattern == "scanlines":
-                sparse = scanline_sparse(depth, num, rng)
-            elif pattern == "keypoints":
-                sparse = keypoint_sparse(depth, rgb, num, rng)
-            else:
-                sparse = uniform_sparse(depth, num, rng)
+            sparse = pattern_sparse(self.eval_pattern, depth, rgb, self.num_sparse, rng)
         return make_sample(rgb, sparse, depth, K, f"synthetic/{self.scene}/{self.split}/{self.seed}/{index}")
 
     def __getitem__(self, index: int) -> dict:

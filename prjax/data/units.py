@@ -20,7 +20,8 @@ the evidence a frame carries instead. ``d`` is the decoded depth (metres) at the
    10 m and driving LiDAR has medians of 5-40 m. Outdoor millimetres (medians over 20 m)
    read with 256 end up here.
 3. **Looks like millimetres** (weak: one ``warning:`` line on stderr for all the frames of a
-   call, never silent). For a sparse PNG read with a scale below 500 (the default 256):
+   call, never silent). For a sparse PNG (or, for frames whose points are drawn from their ground
+   truth, the ground-truth PNG) read with a scale below 500 (the default 256):
 
    * indoor millimetres: median ``d`` >= ``MM_MEDIAN`` (5 m) while the deepest point, read as
      millimetres, is <= ``MM_MAX`` (12 m). Indoor millimetre maps (Kinect-like medians 1-5 m,
@@ -124,13 +125,16 @@ def _check_far(depth, path, scale: float) -> None:
                     f"{MAX_MEDIAN:g} m); {hint}: {path}")
 
 
-def check_frame(sparse: np.ndarray, gt: np.ndarray | None, *, sparse_path, gt_path=None,
+def check_frame(sparse: np.ndarray | None, gt: np.ndarray | None, *, sparse_path, gt_path=None,
                 scale: float = 256.0) -> None:
-    """Rules 1 and 2 of the module docstring for one frame (decoded metres); DataError when one fires."""
-    _check_far(sparse, sparse_path, scale)
+    """Rules 1 and 2 of the module docstring for one frame (decoded metres); DataError when one fires.
+    ``sparse`` None: a frame whose points are drawn from ``gt`` (rule 2 only)."""
+    if sparse is not None:
+        _check_far(sparse, sparse_path, scale)
     if gt is not None and gt_path is not None:
         _check_far(gt, gt_path, scale)
-        _check_ratio(sparse, gt, sparse_path, gt_path, scale)
+        if sparse is not None:
+            _check_ratio(sparse, gt, sparse_path, gt_path, scale)
 
 
 def frame_evidence(sparse: np.ndarray, sparse_path, scale: float = 256.0) -> str | None:
@@ -151,16 +155,17 @@ def frame_evidence(sparse: np.ndarray, sparse_path, scale: float = 256.0) -> str
     return None
 
 
-def warn_units(evidence, scale: float = 256.0, file=None) -> str | None:
+def warn_units(evidence, scale: float = 256.0, file=None, what: str = "sparse depth") -> str | None:
     """Print one ``warning:`` line (stderr) when some frames' :func:`frame_evidence` fired.
 
-    ``evidence``: one entry per frame checked (None = fine). Returns the line (None when silent).
+    ``evidence``: one entry per frame checked (None = fine); ``what`` names the maps looked at.
+    Returns the line (None when silent).
     """
     evidence = list(evidence)
     hits = [e for e in evidence if e]
     if not hits:
         return None
-    line = (f"warning: {len(hits)} of {len(evidence)} sparse depth PNG(s) look like millimetres read with "
+    line = (f"warning: {len(hits)} of {len(evidence)} {what} PNG(s) look like millimetres read with "
             f"--depth_scale {scale:g} ({hits[0]}); if they hold millimetres, pass --depth_scale 1000 "
             "(a heuristic: a file cannot prove its unit; check a frame whose depth you know)")
     print(line, file=file or sys.stderr, flush=True)
