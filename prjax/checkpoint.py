@@ -613,6 +613,28 @@ def load_checkpoint(path, config=None, which: str = "best") -> Checkpoint:
     return Checkpoint(path=step_dir, workdir=workdir, step=int(step), config=cfg, model=model, variables=variables)
 
 
+def load_init_variables(path, config) -> tuple[dict, Checkpoint]:
+    """``config.init_from``: the parameters and BatchNorm statistics to fine-tune from -> (variables as host
+    arrays, the :class:`Checkpoint` they came from). ``path`` is a work directory (its best checkpoint, or
+    its latest without best/), a step directory or a shipped model's name. The network must be the one
+    ``config.model`` describes: a field that differs (other than :data:`COMPATIBLE_MODEL_FIELDS`) is one
+    :class:`ConfigError` line naming it; shapes are checked too (:func:`check_tree`)."""
+    step_dir, workdir, _ = resolve_checkpoint(path)
+    saved = load_config_dict(workdir) if workdir is not None else None
+    if saved is not None:
+        diffs = model_differences({"model": saved.get("model", {})}, {"model": config_to_dict(config)["model"]})
+        if diffs:
+            lines = "; ".join(f"{k} is {a!r} there and {b!r} here" for k, (a, b) in diffs.items())
+            raise ConfigError(f"init_from={path}: fine-tuning starts from that network, but {lines}; set the "
+                              f"same value{'s' if len(diffs) > 1 else ''} (--config.{next(iter(diffs))}=...) or "
+                              "train from scratch (init_from='')")
+    try:
+        ck = load_checkpoint(step_dir, config)
+    except CheckpointError as e:
+        raise ConfigError(f"init_from={path}: {e}") from e
+    return jax.device_get(ck.variables), ck
+
+
 def load_for_inference(checkpoint, config_path=None, overrides: Sequence[str] = (),
                        which: str = "best") -> Checkpoint:
     """:func:`load_checkpoint` with the command-line config: ``--config FILE`` plus ``--config.x=v``

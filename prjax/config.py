@@ -17,6 +17,7 @@ work directory and read back, and :func:`validate_config`.
 import difflib
 import importlib.util
 import json
+import math
 import os
 import pathlib
 import types
@@ -87,9 +88,9 @@ def base_config() -> ml_collections.ConfigDict:
     c.model.prior = "none"            # "none" (the paper) | "pyramid": a dense push-pull interpolation of the
                                       # sparse points as a fourth input (prjax/prior.py, pretrained/RESEARCH.md)
     c.model.prior_skip = False        # with a prior: the heads start from it and learn corrections (prjax/model.py)
-    # inference-time settings (they do not change the parameters; prjax.model.inference_fn):
-    c.model.prior_fill = "pushpull"   # what feeds the prior branch: "pushpull" (in the graph, as in training) |
-                                      # "linear" (Delaunay interpolation on the host; evaluate / predict only)
+    c.model.prior_fill = "pushpull"   # what feeds the prior branch: "pushpull" (in the graph) | "linear" (the
+                                      # Delaunay interpolation, on the host: in the data pipeline when training)
+    # an inference-time setting (it does not change the parameters; prjax.model.inference_fn):
     c.model.inference_max_side = 0    # > 0: frames with a longer side run at that size, outputs resized back
 
     # --- loss (prjax/losses.py) ---
@@ -112,6 +113,12 @@ def base_config() -> ml_collections.ConfigDict:
     c.data.val_size = 64              # synthetic only / cap on validation samples (0 = all)
     c.data.sparse = "uniform"         # "uniform" | "lidar" | "given" (sparse input read from disk)
     c.data.num_sparse = 500           # uniform sampling: points per image
+    c.data.eval_pattern = "uniform"   # validation / evaluation draws (synthetic, folder): uniform | scanlines | keypoints
+    # folder data (prjax/data/folder.py: image/ or rgb/, gt/, optional sparse/, K.txt or intrinsics/):
+    c.data.depth_scale = 256.0        # 16-bit depth PNG value per metre (1000 for millimetre PNGs)
+    c.data.train_frames = ()          # training frames: names, 'first-last' ranges, globs; () = all but val_frames
+    c.data.val_frames = ()            # validation frames; () = all but train_frames (both (): every frame, twice)
+    c.data.resize_long_side = 0       # > 0: frames resized first so their long side has this many pixels
     # synthetic training data made more like real frames (prjax/data/synthetic.py; pretrained/RESEARCH.md):
     c.data.sparse_density_range = (0.0, 0.0)  # (lo, hi) > 0: points per pixel, log-uniform per training frame
     c.data.sparse_patterns = ("uniform",)     # training patterns mixed per frame: uniform | scanlines | keypoints
@@ -124,7 +131,7 @@ def base_config() -> ml_collections.ConfigDict:
     c.data.aug_scale = True
     c.data.aug_rotate = True
     c.data.aug_color = True
-    c.data.aug_flip = True
+    c.data.aug_flip = True            # (nyu, folder: zoom [1, 1.5], rotation +-5 deg, flip, colour jitter)
     c.data.prefetch = 2               # batches prepared ahead in a background thread
     c.data.num_workers = 1            # background threads producing samples
 
@@ -138,6 +145,8 @@ def base_config() -> ml_collections.ConfigDict:
     c.optim.decay_every_epochs = 5    # ... every 5 epochs
 
     # --- training loop ---
+    c.init_from = ""                  # fine-tune: start from this checkpoint's (or shipped model's) parameters and
+                                      # BatchNorm statistics with a fresh optimiser and schedule (prjax/train.py)
     c.batch_size = 32                 # global batch, split over all devices
     c.num_epochs = 20
     c.max_steps = 0                   # > 0 stops early (tests, smoke runs)
@@ -286,9 +295,11 @@ def validate_config(config: ml_collections.ConfigDict, *, num_devices: int | Non
     need(not m.prior_skip or m.prior != "none", "model.prior_skip=True needs a model.prior")
     need(m.prior_fill in PRIOR_FILLS, f"model.prior_fill={m.prior_fill!r}: expected one of "
          f"{PRIOR_FILLS}")
-    need(m.prior_fill == "pushpull" and not m.inference_max_side,
-         f"model.prior_fill={m.prior_fill!r}, model.inference_max_side={m.inference_max_side}: inference-time "
-         "settings (evaluate / predict); training computes the push-pull prior in the step at the frame size")
+    need(m.prior_fill == "pushpull" or m.prior == "pyramid",
+         f"model.prior_fill={m.prior_fill!r} feeds the prior branch: it needs model.prior='pyramid'")
+    need(not m.inference_max_side,
+         f"model.inference_max_side={m.inference_max_side}: an inference-time setting (evaluate / predict); "
+         "training runs at the frame size (data.resize_long_side resizes folder frames)")
     need(config.loss.residual_from_depth in RESIDUAL_FROM_DEPTH,
          f"loss.residual_from_depth={config.loss.residual_from_depth!r}: expected one of {RESIDUAL_FROM_DEPTH}")
     need(config.loss.residual_target in RESIDUAL_TARGETS,
@@ -306,6 +317,12 @@ def validate_config(config: ml_collections.ConfigDict, *, num_devices: int | Non
     need(len(d.sparse_patterns) > 0 and set(d.sparse_patterns) <= set(PATTERNS),
          f"data.sparse_patterns={tuple(d.sparse_patterns)}: expected a non-empty subset of {PATTERNS}")
     need(0.0 <= d.rgb_dropout <= 1.0, f"data.rgb_dropout={d.rgb_dropout}: need a probability in [0, 1]")
+    need(d.eval_pattern in PATTERNS, f"data.eval_pattern={d.eval_pattern!r}: expected one of {PATTERNS}")
+    need(d.depth_scale > 0 and math.isfinite(d.depth_scale),
+         f"data.depth_scale={d.depth_scale}: need a positive number (16-bit PNG value per metre)")
+    need(d.resize_long_side >= 0, f"data.resize_long_side={d.resize_long_side}: need >= 0 (0 = native size)")
+    need(all(isinstance(x, str) for x in tuple(d.train_frames) + tuple(d.val_frames)),
+         f"data.train_frames={tuple(d.train_frames)}, data.val_frames={tuple(d.val_frames)}: need names (strings)")
     zl, zh = (tuple(d.zoom_range) + (1.0, 1.0))[:2]
     need(len(d.zoom_range) == 2 and 0 < zl <= zh, f"data.zoom_range={tuple(d.zoom_range)}: need 0 < lo <= hi")
     if d.dataset == "synthetic":

@@ -53,9 +53,8 @@ import numpy as np
 from prjax import baselines as bl
 from prjax import metrics as metrics_lib
 from prjax.checkpoint import Checkpoint
-from prjax.config import config_to_dict
+from prjax.config import apply_overrides, config_to_dict
 from prjax.data import pipeline
-from prjax.data.folder import FolderDataset
 from prjax.errors import DataError, OutputError, UsageError
 from prjax.model import inference_fn
 from prjax.paths import absolute
@@ -149,27 +148,44 @@ DATASET_DEFAULTS = {
     "synthetic": {},
     "nyu": dict(height=228, width=304, sparse="uniform", num_sparse=500, val_size=0),
     "kitti": dict(height=352, width=1216, sparse="given", val_size=0),
-    "folder": dict(height=0, width=0, sparse="given", val_size=0),
+    "folder": dict(height=0, width=0, sparse="given", num_sparse=500, eval_pattern="uniform", val_size=0,
+                   resize_long_side=0),
 }
 
 
 def prepare_data_config(cfg, dataset: str | None = None, data_path: str | None = None,
-                        height: int | None = None, width: int | None = None):
+                        height: int | None = None, width: int | None = None, overrides=(),
+                        depth_scale: float | None = None):
     """``cfg`` with the evaluation dataset set; switching dataset resets size and sparse mode to its
-    standard evaluation settings (NYU 304x228 + 500 points, KITTI 1216x352 + given LiDAR)."""
+    standard evaluation settings (NYU 304x228 + 500 points, KITTI 1216x352 + given LiDAR). Folder data
+    is always evaluated by the folder standard: full frames at their native size (``--height`` /
+    ``--width`` crop; the model's ``inference_max_side`` decides the size it runs at), the folder's
+    ``sparse/`` or else 500 uniform points drawn from ``gt/``, the validation frames of the run's split
+    when the folder is the run's own (every frame of another folder). ``data.*`` ``overrides``
+    (``--config.data.x=v``) are applied last, so they win over these standards."""
     d = cfg.data
     if dataset is not None and dataset not in DATASET_DEFAULTS:
         raise UsageError(f"--dataset must be one of {sorted(DATASET_DEFAULTS)}, got {dataset!r}")
-    if dataset is not None and dataset != d.dataset:
+    switched = dataset is not None and dataset != d.dataset
+    if switched:
         d.dataset = dataset
         for k, v in DATASET_DEFAULTS[dataset].items():
             d[k] = v
     if data_path is not None:
-        d.path = str(absolute(data_path))
+        new_path = str(absolute(data_path))
+        if d.dataset == "folder" and new_path != (str(absolute(d.path)) if d.path else ""):
+            d.train_frames, d.val_frames = (), ()          # another folder: all of its frames
+        d.path = new_path
+    if d.dataset == "folder" and not switched:
+        for k, v in DATASET_DEFAULTS["folder"].items():
+            d[k] = v
     if height:
         d.height = int(height)
     if width:
         d.width = int(width)
+    if depth_scale is not None:
+        d.depth_scale = float(depth_scale)
+    apply_overrides(cfg, [o for o in overrides if o.startswith("data.")])
     if d.dataset != "synthetic":
         if not d.path:
             raise UsageError(f"--data_path is required for --dataset {d.dataset}")
@@ -190,16 +206,16 @@ class _Subset:
         return self.ds.get(index, epoch)
 
 
-def make_eval_dataset(cfg, max_images: int = 0, depth_scale: float = 256.0):
-    """The evaluation split of ``cfg.data`` (folder: ``FolderDataset`` with ``depth_scale``)."""
+def make_eval_dataset(cfg, max_images: int = 0, holdout: float = 0.0):
+    """The evaluation split of ``cfg.data`` (:func:`prjax.data.pipeline.make_dataset`, split "val");
+    ``holdout`` > 0: scored on that fraction of each frame's points, held out of its input
+    (:class:`prjax.data.pipeline.Holdout`)."""
     d = cfg.data
-    if d.dataset == "folder":
-        ds = FolderDataset(d.path, depth_scale=depth_scale, height=int(d.height) or None,
-                           width=int(d.width) or None, max_samples=int(d.val_size))
-    else:
-        ds = pipeline.make_dataset(d, "val", cfg.seed)
+    ds = pipeline.make_dataset(d, "val", cfg.seed)
     if len(ds) == 0:
         raise DataError(f"the {d.dataset} evaluation split is empty")
+    if holdout:
+        ds = pipeline.Holdout(ds, holdout, cfg.seed)
     return _Subset(ds, max_images) if max_images and max_images > 0 else ds
 
 
@@ -220,7 +236,7 @@ def check_sparse_frames(batch: dict) -> None:
 # ============================================================================ evaluation
 def evaluate(cfg, checkpoint: Checkpoint | None = None, *, regression: Checkpoint | None = None,
              baselines: Sequence[str] = BASELINE_METHODS, out_dir=None, batch_size: int = 1,
-             max_images: int = 0, units: str = "auto", depth_scale: float = 256.0,
+             max_images: int = 0, units: str = "auto", holdout: float = 0.0,
              verbose: bool = True) -> dict:
     """Evaluate the networks and baselines on the evaluation split of ``cfg.data``.
 
@@ -239,7 +255,7 @@ def evaluate(cfg, checkpoint: Checkpoint | None = None, *, regression: Checkpoin
         raise UsageError(f"--regression_checkpoint {regression.path} holds a {regression.name!r} model, "
                          "not the direct-regression baseline (model.name='regression')")
     u = table_units(cfg.data, cfg.model, units)
-    ds = make_eval_dataset(cfg, max_images, depth_scale)
+    ds = make_eval_dataset(cfg, max_images, holdout)
     max_depth = float(cfg.eval_max_depth) or None
 
     networks = []  # (method key, Checkpoint)
@@ -309,6 +325,7 @@ def evaluate(cfg, checkpoint: Checkpoint | None = None, *, regression: Checkpoin
         "units": u,
         "unit_names": UNIT_NAMES[u],
         "eval_max_depth": max_depth,
+        "holdout": float(holdout) or None,
         "checkpoint": None if checkpoint is None else str(checkpoint.path),
         "step": None if checkpoint is None else checkpoint.step,
         "regression_checkpoint": None if regression is None else str(regression.path),
@@ -332,7 +349,8 @@ def evaluate(cfg, checkpoint: Checkpoint | None = None, *, regression: Checkpoin
     table = format_table(rows, u)
     head = (f"{cfg.data.dataset}{' ' + cfg.data.scene if cfg.data.dataset == 'synthetic' else ''}: "
             f"{n_frames} frames ({', '.join('x'.join(map(str, s[::-1])) for s in sorted(shapes))} WxH), "
-            f"mean over {accs[methods[0]].count} frames with ground truth")
+            f"mean over {accs[methods[0]].count} frames with ground truth"
+            + (f"; ground truth = {holdout:.0%} of each frame's points, held out of the input" if holdout else ""))
     results["table"] = head + "\n" + table
     say(results["table"])
     if out_dir is not None:

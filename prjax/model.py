@@ -49,6 +49,7 @@ from prjax import losses
 from prjax import pr
 from prjax import prior as prior_lib
 from prjax.baselines import linear_fill
+from prjax.data.io import working_size
 from prjax.layers import ConvBNReLU, DeconvBNReLU, ResNet18Encoder, check_conv_impl, conv_init
 
 OUTPUT_KEYS = ("depth", "logits", "refined_logits", "probabilities", "confidence", "plane_index", "residual",
@@ -323,15 +324,6 @@ def prior_dense_for(sparse) -> np.ndarray:
     without points (a padded batch row)."""
     sp = np.asarray(sparse, np.float32)
     return np.stack([linear_fill(s) if (s > 0).any() else np.zeros_like(s) for s in sp]).astype(np.float32)
-
-
-def working_size(h: int, w: int, max_side: int) -> tuple[int, int]:
-    """``model.inference_max_side``: the size the network runs at for an (h, w) frame: the frame's own,
-    or scaled so its long side is ``max_side`` (the aspect kept, multiples of 4)."""
-    if not max_side or max(h, w) <= max_side:
-        return h, w
-    f = max_side / max(h, w)
-    return max(4, int(round(h * f / 4)) * 4), max(4, int(round(w * f / 4)) * 4)
 
 
 def resize_inputs(rgb, sparse, size):

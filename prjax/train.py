@@ -218,7 +218,7 @@ def loss_and_grads(state: TrainState, batch, *, model_config, loss_config):
     def loss_fn(params):
         outputs, new_vars = model_lib.forward(
             _Applied(state.apply_fn), model_config, {"params": params, "batch_stats": state.batch_stats},
-            batch["rgb"], batch["sparse"], train=True, mutable=["batch_stats"])
+            batch["rgb"], batch["sparse"], train=True, mutable=["batch_stats"], prior_dense=batch.get("prior"))
         loss, terms = model_lib.compute_loss(outputs, batch["gt"], outputs.get("planes"), loss_config, model_config)
         return loss, (terms, new_vars.get("batch_stats", {}))
 
@@ -258,14 +258,15 @@ def eval_step(state: TrainState, batch, *, model_config, max_depth=None):
 
     Variants: ``pr`` the network's depth (eq. 6), ``plane_expectation`` the
     probability-weighted plane depth without the residual, ``argmax_decode``
-    the hard eq.-1 decode of (argmax plane, residual), and ``mean_sparse`` the
-    reference of predicting each image's mean sparse depth everywhere. The
+    the hard eq.-1 decode of (argmax plane, residual), ``mean_sparse`` the
+    reference of predicting each image's mean sparse depth everywhere, and with a batch ``prior``
+    (``model.prior_fill="linear"``) ``linear_prior``, the linear interpolation the network is fed. The
     regression baseline reports ``regression`` and ``mean_sparse``.
     """
     TRACE_COUNTS["eval_step"] += 1
     outputs = model_lib.forward(_Applied(state.apply_fn), model_config,
                                 {"params": state.params, "batch_stats": state.batch_stats},
-                                batch["rgb"], batch["sparse"])
+                                batch["rgb"], batch["sparse"], prior_dense=batch.get("prior"))
     gt, sparse = batch["gt"], batch["sparse"]
     depth = outputs["depth"].astype(jnp.float32)
     preds = {}
@@ -277,6 +278,8 @@ def eval_step(state: TrainState, batch, *, model_config, max_depth=None):
         preds["argmax_decode"] = pr.decode(outputs["plane_index"], outputs["residual"], planes)
     else:
         preds["regression"] = depth
+    if "prior" in batch:     # model.prior_fill="linear": the linear interpolation the network starts from
+        preds["linear_prior"] = batch["prior"]
     valid = sparse > 0
     mean_sparse = (jnp.sum(jnp.where(valid, sparse, 0.0), axis=(1, 2, 3))
                    / jnp.maximum(jnp.sum(valid, axis=(1, 2, 3)), 1))
@@ -353,7 +356,7 @@ class Task:
     # -- batch placement ---------------------------------------------------
     def place_batch(self, batch: dict):
         """Host batch (this process's rows) -> device arrays for the step."""
-        arrays = {k: np.asarray(batch[k], np.float32) for k in ("rgb", "sparse", "gt")}
+        arrays = {k: np.asarray(batch[k], np.float32) for k in ("rgb", "sparse", "gt", "prior") if k in batch}
         if self.parallel == "pmap":
             n = self.num_local
             return {k: v.reshape((n, v.shape[0] // n) + v.shape[1:]) for k, v in arrays.items()}
@@ -505,7 +508,8 @@ def evaluate(task: Task, placed_state, val_iter, num_batches: int, local_batch: 
     it = iter(val_iter)
     for _ in range(num_batches):
         host = next(it, None)
-        padded, n_real = pipeline.pad_batch(host, local_batch, image_shape)
+        padded, n_real = pipeline.pad_batch(host, local_batch, image_shape,
+                                            with_prior=task.config.model.get("prior_fill") == "linear")
         per_image, extra = task.p_eval_step(placed_state, task.place_batch(padded))
         mask = np.zeros((local_batch,), bool)
         mask[:n_real] = True
@@ -560,6 +564,8 @@ def _make_data(config, shard_index: int, shard_count: int):
     local_batch = config.batch_size // shard_count
     train_ds = pipeline.make_dataset(config.data, "train", config.seed)
     val_ds = pipeline.make_dataset(config.data, "val", config.seed)
+    if config.model.get("prior_fill", "pushpull") == "linear":    # the host's linear prior, as at inference
+        train_ds, val_ds = pipeline.LinearPrior(train_ds), pipeline.LinearPrior(val_ds)
     common = dict(prefetch=config.data.prefetch, num_workers=config.data.num_workers,
                   shard_index=shard_index, shard_count=shard_count)
     train_iter = pipeline.BatchIterator(train_ds, local_batch, seed=config.seed, shuffle=True,
@@ -669,6 +675,9 @@ class Run:
                          + ", ".join(f"{k}: {a!r} -> {b!r}" for k, (a, b) in changes.items()))
         if self.primary:
             ckpt_lib.save_config(workdir, config)
+        if config.data.dataset == "folder" and not (config.data.train_frames or config.data.val_frames):
+            self.say("note: data.train_frames and data.val_frames are empty, so the validation frames are the "
+                     "training frames; name a split to validate on frames the network does not train on")
         self.val_shape = tuple(np.shape(val_ds.get(0)["rgb"])[:2])   # KITTI validates on taller crops
         self.steps_per_epoch = int(self.train_iter.steps_per_epoch)
         if self.steps_per_epoch < 1:
@@ -680,6 +689,9 @@ class Run:
         # every process runs the same number of eval steps (padding its own shard)
         self.num_val_batches = max(1, math.ceil(math.ceil(len(val_ds) / self.nproc) / self.local_batch))
 
+        init_vars = None
+        if config.init_from and not resuming:      # checked before anything compiles
+            init_vars = self.load_init_from()
         self.task = build_task(config, self.steps_per_epoch)
         self.traces_before = TRACE_COUNTS["train_step"]
         host_state = self.task.init_state(jax.random.PRNGKey(config.seed))
@@ -699,6 +711,10 @@ class Run:
                     ckpt_lib.record_config_changes(workdir, self.start_step, changes)
             else:
                 self.say(f"no readable checkpoint in {workdir}/checkpoints; starting from scratch")
+        if self.resumed_from is None and config.init_from:
+            init_vars = init_vars or self.load_init_from()
+            host_state = host_state.replace(params=init_vars["params"],
+                                            batch_stats=init_vars.get("batch_stats", host_state.batch_stats))
         self.best_rmse = min(self.best_rmse, self.ckpts.best_rmse())
         self.train_log = JsonlWriter(workdir / "train.jsonl", self.primary)
         self.val_log = JsonlWriter(workdir / "val.jsonl", self.primary)
@@ -716,6 +732,14 @@ class Run:
                  f"{jax.device_count()} {jax.default_backend()} device(s) ({config.parallel}), {self.nproc} "
                  f"process(es) | {n_params / 1e6:.2f}M params | {self.steps_per_epoch} steps/epoch, "
                  f"{self.total_steps} steps | workdir {workdir}")
+
+    def load_init_from(self) -> dict:
+        """``config.init_from``: the parameters and BatchNorm statistics of a trained or shipped model to start
+        from; the optimiser state, the step and the schedule start fresh (fine-tuning)."""
+        variables, ck = ckpt_lib.load_init_variables(self.config.init_from, self.config)
+        self.say(f"initialised from {ck.path} (step {ck.step}): parameters and BatchNorm statistics; "
+                 "fresh optimiser and schedule")
+        return variables
 
     # ------------------------------------------------------------------ the loop
     def loop(self) -> None:
@@ -863,6 +887,9 @@ class Run:
         self.val_variants = results
         msg = (f"val   step {self.step} epoch {epoch}: rmse {v['rmse']:.4f} mae {v['mae']:.4f} "
                f"rel {v['rel']:.4f} d1 {v['delta1']:.3f} | mean-sparse rmse {results['mean_sparse']['rmse']:.4f}")
+        if "linear_prior" in results:
+            msg += (f" | linear rmse {results['linear_prior']['rmse']:.4f} "
+                    f"mae {results['linear_prior']['mae']:.4f}")
         if "plane_expectation" in results:
             msg += (f" | planes-only rmse {results['plane_expectation']['rmse']:.4f}"
                     f", argmax-decode rmse {results['argmax_decode']['rmse']:.4f}")

@@ -419,8 +419,11 @@ def test_optimizer_is_torch_adam_with_l2():
 
 # ---------------------------------------------------------------------- validation
 def test_validate_config_accepts_shipped_configs(tmp_path):
-    for name in ("synthetic_tiny", "synthetic", "synthetic_outdoor"):
+    for name in ("synthetic_tiny", "synthetic", "synthetic_outdoor", "pretrain_indoor"):
         validate_config(load_config_file(name))
+    c = load_config_file("finetune_hololens")
+    c.data.path = str(tmp_path)
+    validate_config(c)
     for name in ("nyu", "kitti"):
         c = load_config_file(name)
         c.data.path = str(tmp_path)
@@ -436,6 +439,10 @@ def test_validate_config_accepts_shipped_configs(tmp_path):
     ("parallel", "dp", "parallel"),
     ("batch_size", 0, "batch_size"),
     ("optim.lr", -1.0, "optim.lr"),
+    ("data.eval_pattern", "spiral", "data.eval_pattern"),
+    ("data.depth_scale", 0.0, "data.depth_scale"),
+    ("model.prior_fill", "linear", "needs model.prior='pyramid'"),
+    ("model.inference_max_side", 256, "an inference-time setting"),
 ])
 def test_validate_config_errors(field, value, match):
     c = small_config(**{field: value})
@@ -615,3 +622,35 @@ def test_metrics_stay_on_the_device_between_log_steps(base_run, tmp_path, monkey
     ref = losses_by_step(base_run[0])
     for r in logged:
         assert r["loss"] == pytest.approx(np.mean([ref[s] for s in range(r["step"] - 7, r["step"] + 1)]), rel=1e-4)
+
+
+# ---------------------------------------------------------------------- fine-tuning (config.init_from)
+def _params(path, which="best"):
+    return jax.tree.leaves(ckpt_lib.load_checkpoint(path, which=which).variables["params"])
+
+
+@pytest.mark.slow
+def test_init_from_starts_from_the_checkpoint_with_a_fresh_optimiser(base_run, tmp_path, capsys):
+    """Two steps from base_run's best checkpoint (the same compiled step): every parameter moves by at most
+    a few Adam steps of lr from the source, the step count and the schedule start at 0."""
+    base, _, _ = base_run
+    wd = tmp_path / "ft"
+    summary = train_lib.train_and_evaluate(small_config(init_from=str(base), max_steps=2), str(wd))
+    assert f"initialised from {base}/best/" in capsys.readouterr().out
+    assert summary["step"] == 2 and summary["train_traces"] == 0          # base_run's compiled step
+    src, got = _params(base), _params(wd, "latest")
+    lr = small_config().optim.lr
+    deltas = [float(np.max(np.abs(np.asarray(a) - np.asarray(b)))) for a, b in zip(src, got)]
+    assert max(deltas) <= 3 * lr and max(deltas) > 0, max(deltas)        # 2 Adam steps of lr 1e-3 at most
+    train = train_lib.read_jsonl(wd / "train.jsonl")
+    assert [r["step"] for r in train] == [1, 2] and train[0]["lr"] == lr   # a fresh schedule
+    assert json.loads((wd / "config.json").read_text())["init_from"] == str(base)
+
+
+def test_init_from_refuses_another_network(base_run, monkeypatch, tmp_path):
+    base, _, _ = base_run
+    monkeypatch.setattr(train_lib, "build_task", lambda *a, **k: pytest.fail("compiled before the check"))
+    with pytest.raises(ckpt_lib.ConfigError, match=r"init_from=.*model\.num_planes is 8 there and 16 here"):
+        train_lib.train_and_evaluate(small_config(init_from=str(base), **{"model.num_planes": 16}), str(tmp_path))
+    with pytest.raises(ckpt_lib.CheckpointError, match="checkpoint not found"):
+        train_lib.train_and_evaluate(small_config(init_from=str(tmp_path / "nope")), str(tmp_path / "w"))

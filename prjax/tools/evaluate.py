@@ -35,7 +35,13 @@ def build_parser():
     p.add_argument("--data_path", type=cli.path, help="dataset root (nyu, kitti) or frame folder (folder)")
     p.add_argument("--height", type=int, default=0, help="evaluation crop height (0 = the dataset's)")
     p.add_argument("--width", type=int, default=0, help="evaluation crop width (0 = the dataset's)")
-    p.add_argument("--depth_scale", type=float, default=256.0, help="folder data: 16-bit PNG value per metre")
+    p.add_argument("--depth_scale", type=float, default=None,
+                   help="folder data: 16-bit PNG value per metre (default: the config's data.depth_scale, 256; "
+                        "1000 for millimetre PNGs)")
+    p.add_argument("--holdout", type=float, default=0.0,
+                   help="score on a seeded fraction F (0 < F < 1) of each frame's valid sparse points, held out of "
+                        "the input, instead of the ground truth (sparse data without ground truth, e.g. a LiDAR "
+                        "scan); 0 = off")
     p.add_argument("--max_images", type=int, default=0, help="evaluate only the first N frames (0 = all)")
     p.add_argument("--batch_size", type=int, default=1, help="frames per compiled call")
     p.add_argument("--units", default="auto", choices=("auto", "nyu", "kitti"),
@@ -57,7 +63,10 @@ def _main(args, overrides) -> int:
         cfg = apply_overrides(load_config_file(args.config) if args.config else base_config(), overrides)
     reg = ckpt_lib.load_checkpoint(args.regression_checkpoint, None, args.which) if args.regression_checkpoint \
         else None
-    cfg = prepare_data_config(cfg, args.dataset, args.data_path, args.height, args.width)
+    if args.holdout and not 0.0 < args.holdout < 1.0:
+        raise UsageError(f"--holdout must be a fraction in (0, 1), got {args.holdout}")
+    cfg = prepare_data_config(cfg, args.dataset, args.data_path, args.height, args.width, overrides,
+                              args.depth_scale)
     out = args.out
     if out is None:
         own = ck is not None and ck.workdir is not None and not ckpt_lib.is_shipped(ck.workdir)
@@ -65,7 +74,7 @@ def _main(args, overrides) -> int:
         out = base / cfg.data.dataset
     baselines = tuple(b for b in args.baselines.split(",") if b)
     evaluate(cfg, ck, regression=reg, baselines=baselines, out_dir=out, batch_size=args.batch_size,
-             max_images=args.max_images, units=args.units, depth_scale=args.depth_scale, verbose=not args.quiet)
+             max_images=args.max_images, units=args.units, holdout=args.holdout, verbose=not args.quiet)
     return 0
 
 

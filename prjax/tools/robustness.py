@@ -40,7 +40,8 @@ def build_parser():
                    help="comma-separated learning-free baselines to score ('' = none)")
     p.add_argument("--height", type=int, default=0, help="evaluation crop height (0 = the dataset's)")
     p.add_argument("--width", type=int, default=0, help="evaluation crop width (0 = the dataset's)")
-    p.add_argument("--depth_scale", type=float, default=256.0, help="folder data: 16-bit PNG value per metre")
+    p.add_argument("--depth_scale", type=float, default=None,
+                   help="folder data: 16-bit PNG value per metre (default: the config's data.depth_scale, 256)")
     p.add_argument("--quiet", action="store_true")
     return p
 
