@@ -175,3 +175,15 @@ def test_nonfinite_npy_pixels_are_counted(tmp_path, capsys):
     lines = warnings_in(capsys.readouterr().err)
     assert len(lines) == 1 and "3 NaN/inf pixel(s) in 1 sparse .npy file(s) (sp.npy: 3)" in lines[0], lines
     assert stats[0]["sparse_nonfinite"] == 3
+
+
+def test_boolean_npy_sparse_map_is_refused_naming_the_accepted_dtypes(tmp_path, capsys):
+    """A bool .npy (a mask, not depth) was read as 1 m at every True pixel; it is refused (issue 22, item 6)."""
+    rgb, sp, _ = scene()
+    cv2.imwrite(str(tmp_path / "rgb.png"), rgb)
+    np.save(tmp_path / "sp.npy", sp > 0)
+    with pytest.raises(DataError, match=r"dtype bool.*sp\.npy") as info:
+        load_frame(tmp_path / "rgb.png", tmp_path / "sp.npy")
+    assert "float16/32/64 or (u)int8-64" in str(info.value)
+    np.save(tmp_path / "sp.npy", np.round(sp).astype(np.uint8))           # integer metres: still read
+    assert load_frame(tmp_path / "rgb.png", tmp_path / "sp.npy")["sparse"].max() > 0

@@ -29,6 +29,9 @@ IMAGE_EXTS = (".png", ".jpg", ".jpeg", ".ppm", ".bmp")
 MAX_PLAUSIBLE_DEPTH = 300.0
 # Median valid depth above this (metres) means millimetres (NYU, .npy inputs).
 MAX_PLAUSIBLE_MEDIAN = 200.0
+# What a .npy depth map may hold (metres): floating point or integer numbers; bool (a mask read as 1 m),
+# complex, strings and objects are refused.
+NPY_DEPTH_DTYPES = "float16/32/64 or (u)int8-64"
 
 
 def _require_file(path: PathLike) -> pathlib.Path:
@@ -93,8 +96,9 @@ def read_depth_png(path: PathLike, scale: float = 256.0, *,
 
 
 def read_depth_npy(path: PathLike) -> np.ndarray:
-    """A .npy depth map in metres, (H, W) or (H, W, 1), as (H, W) float32; NaN / inf read as 0
-    (no measurement; :func:`read_depth_counted` says how many there were)."""
+    """A .npy depth map in metres, (H, W) or (H, W, 1), float or integer (:data:`NPY_DEPTH_DTYPES`; a bool
+    mask is refused), as (H, W) float32; NaN / inf read as 0 (no measurement; :func:`read_depth_counted`
+    says how many there were)."""
     return _read_depth_npy(path)[0]
 
 
@@ -108,6 +112,9 @@ def _read_depth_npy(path: PathLike) -> tuple[np.ndarray, int]:
         d = d[:, :, 0]
     if d.ndim != 2:
         raise DataError(f".npy depth must be (H, W), got shape {d.shape}: {p}")
+    if not (np.issubdtype(d.dtype, np.floating) or np.issubdtype(d.dtype, np.integer)):
+        raise DataError(f".npy depth must hold metres as {NPY_DEPTH_DTYPES}, got dtype {d.dtype} "
+                        f"(a {'mask, not depth' if d.dtype == bool else 'non-numeric array'}): {p}")
     d = d.astype(np.float32)
     nonfinite = int(d.size - np.count_nonzero(np.isfinite(d)))
     d = np.nan_to_num(d, nan=0.0, posinf=0.0, neginf=0.0)
