@@ -64,7 +64,16 @@ def load_config_file(path) -> ml_collections.ConfigDict:
     p = pathlib.Path(path)
     if p.suffix != ".py" and not p.exists() and len(p.parts) == 1:
         p = CONFIG_DIR / f"{p}.py"
-    return load_config_module(p).get_config()
+    p = absolute(p)
+    mod = load_config_module(p)
+    try:
+        cfg = mod.get_config()
+    except Exception as e:  # noqa: BLE001 -- a broken user file (a field the schema lacks, a typo)
+        raise ConfigError(f"config file {p}: get_config() failed: {type(e).__name__}: {e}") from e
+    if not isinstance(cfg, ml_collections.ConfigDict):
+        raise ConfigError(f"config file {p}: get_config() returned a {type(cfg).__name__}, not an "
+                          "ml_collections.ConfigDict (start from prjax.config.base_config())")
+    return cfg
 
 
 def base_config() -> ml_collections.ConfigDict:

@@ -7,8 +7,12 @@ import sys
 import ml_collections
 import pytest
 
+from conftest import call_main
+
 from prjax import train as train_lib
 from prjax.config import base_config, load_config_file, validate_config
+from prjax.tools import evaluate as evaluate_cli
+from prjax.tools import train as train_cli
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 CONFIGS = ("synthetic_tiny", "synthetic", "synthetic_outdoor", "nyu", "kitti")
@@ -91,3 +95,21 @@ def test_command_line_overrides_and_errors(tmp_path):
     r = subprocess.run([sys.executable, str(REPO / "train.py"), "--config.model.num_planez=4"],
                        capture_output=True, text=True, timeout=300, cwd=tmp_path)
     assert r.returncode != 0 and "num_planez" in r.stderr
+
+
+@pytest.mark.parametrize("body,problem", [
+    ("def get_config():\n    return {'batch_size': 4}\n", "get_config() returned a dict, not an ml_collections.ConfigDict"),
+    ("from prjax.config import base_config\n\ndef get_config():\n    c = base_config()\n"
+     "    c.batch_size = c.data.no_such_field\n    return c\n", "get_config() failed: AttributeError"),
+], ids=["wrong type", "missing field"])
+def test_a_broken_config_file_is_one_line_naming_the_file(tmp_path, capsys, body, problem):
+    """get_config() returning the wrong type or reading a missing field: one error line, exit 2 (issue 22, item 9)."""
+    f = tmp_path / "mine.py"
+    f.write_text(body)
+    for main, args in ((train_cli.main, ["--config", f, "--workdir", tmp_path / "w"]),
+                       (evaluate_cli.main, ["--baselines_only", "--config", f])):
+        code, _, err = call_main(main, args, capsys)
+        lines = err.strip().splitlines()
+        assert code == 2 and len(lines) == 1, err
+        assert lines[0].startswith(f"error: config file {f}: {problem}"), err
+    assert not (tmp_path / "w").exists()
