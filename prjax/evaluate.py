@@ -164,6 +164,9 @@ def prepare_data_config(cfg, dataset: str | None = None, data_path: str | None =
         d.dataset = dataset
         for k, v in DATASET_DEFAULTS[dataset].items():
             d[k] = v
+    for flag, v in (("--height", height), ("--width", width)):
+        if v is not None and not (isinstance(v, (int, np.integer)) and v >= 0):
+            raise UsageError(f"{flag} must be a positive number of pixels (0 = the dataset's size), got {v}")
     if data_path is not None:
         d.path = str(absolute(data_path))
     if height:
@@ -235,6 +238,11 @@ def evaluate(cfg, checkpoint: Checkpoint | None = None, *, regression: Checkpoin
         raise UsageError(f"unknown baselines {unknown}; expected some of {BASELINE_METHODS}")
     if batch_size < 1:
         raise UsageError(f"--batch_size must be >= 1, got {batch_size}")
+    if not (isinstance(max_images, (int, np.integer)) and max_images >= 0):
+        raise UsageError(f"--max_images must be >= 0 (0 = all frames), got {max_images}")
+    if not (math.isfinite(float(depth_scale)) and depth_scale > 0):
+        raise UsageError(f"--depth_scale must be a positive, finite number (16-bit PNG value per metre), "
+                         f"got {depth_scale}")
     if regression is not None and regression.name != "regression":
         raise UsageError(f"--regression_checkpoint {regression.path} holds a {regression.name!r} model, "
                          "not the direct-regression baseline (model.name='regression')")

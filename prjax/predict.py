@@ -81,7 +81,7 @@ from prjax.errors import DataError, OutputError, UsageError
 from prjax.model import inference_fn
 from prjax.paths import absolute, write_text_atomic
 
-__all__ = ["check_min_confidence", "check_out_dir", "load_user_frames", "match_frames", "output_names",
+__all__ = ["check_depth_scale", "check_min_confidence", "check_out_dir", "load_user_frames", "match_frames", "output_names",
            "predict_frames"]
 
 PREDICTIONS_FILE = "predictions.json"
@@ -219,12 +219,19 @@ def _write_json(path: pathlib.Path, obj) -> None:
     write_text_atomic(path, json.dumps(obj, indent=2))
 
 
+def check_depth_scale(depth_scale) -> float:
+    """``--depth_scale`` as a positive, finite float (a UsageError otherwise)."""
+    if not (float(depth_scale) > 0 and np.isfinite(float(depth_scale))):
+        raise UsageError(f"--depth_scale must be a positive, finite number (16-bit PNG value per metre), "
+                         f"got {depth_scale}")
+    return float(depth_scale)
+
+
 def load_user_frame(rgb_path, sparse_path, gt_path=None, depth_scale: float = 256.0,
                     stats: dict | None = None) -> dict:
     """One Sample (prjax.data conventions) with clear errors for size mismatches, empty sparse maps and
     wrong units (:mod:`prjax.data.units`); ``stats``: see :func:`prjax.data.folder.load_frame`."""
-    if not depth_scale > 0:
-        raise UsageError(f"--depth_scale must be > 0, got {depth_scale}")
+    check_depth_scale(depth_scale)
     s = load_frame(rgb_path, sparse_path, gt_path, depth_scale=depth_scale, stats=stats)
     if not (s["sparse"] > 0).any():
         raise DataError(f"the sparse depth map {sparse_path} has no valid (> 0) point: nothing to complete "

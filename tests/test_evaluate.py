@@ -228,3 +228,46 @@ def test_command_line_exit_code_without_traceback(tmp_path):
                        capture_output=True, text=True, cwd=tmp_path, timeout=120)
     assert r.returncode == 2
     assert "checkpoint not found" in r.stderr and "Traceback" not in r.stderr
+
+
+def _tiny_folder(root):
+    import cv2
+
+    for d in ("image", "sparse", "gt"):
+        (root / d).mkdir(parents=True, exist_ok=True)
+    rng = np.random.default_rng(0)
+    cv2.imwrite(str(root / "image" / "a.png"), rng.integers(0, 255, (16, 16, 3), dtype=np.uint8))
+    cv2.imwrite(str(root / "sparse" / "a.png"), np.where(rng.random((16, 16)) < 0.3, 512, 0).astype(np.uint16))
+    cv2.imwrite(str(root / "gt" / "a.png"), np.full((16, 16), 512, np.uint16))
+    return root
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--height", "-5"], "--height must be a positive number of pixels (0 = the dataset's size), got -5"),
+    (["--width", "-1"], "--width must be a positive number of pixels (0 = the dataset's size), got -1"),
+    (["--depth_scale", "inf"], "--depth_scale must be a positive, finite number"),
+    (["--depth_scale", "nan"], "--depth_scale must be a positive, finite number"),
+    (["--depth_scale", "-256"], "--depth_scale must be a positive, finite number"),
+    (["--max_images", "-1"], "--max_images must be >= 0 (0 = all frames), got -1"),
+], ids=["height", "width", "scale inf", "scale nan", "scale negative", "max_images"])
+def test_bad_numeric_arguments_are_refused(tmp_path, capsys, args, message):
+    """Issue 22, items 10 and 12: the argument checks export has (positive, finite), before any frame is read."""
+    root = _tiny_folder(tmp_path / "frames")
+    code, _, err = run_main(["--baselines_only", "--dataset", "folder", "--data_path", str(root),
+                             "--out", str(tmp_path / "o"), *args], capsys)
+    lines = err.strip().splitlines()
+    assert code == 2 and len(lines) == 1 and lines[0].startswith(f"error: {message}"), err
+    assert not (tmp_path / "o").exists()
+
+
+def test_a_size_larger_than_the_nyu_frame_is_refused(realdata, tmp_path, capsys):
+    """Issue 22, item 7: --height 1000 --width 2000 on 640x480 frames enlarged image and ground truth and
+    scored at 2000x1000; it is refused, and a size up to the frame still works."""
+    base = ["--baselines_only", "--dataset", "nyu", "--data_path", str(realdata / "nyu"), "--max_images", "1",
+            "--baselines", "nearest", "--out", str(tmp_path / "o")]
+    code, _, err = run_main(base + ["--height", "1000", "--width", "2000"], capsys)
+    lines = err.strip().splitlines()
+    assert code == 2 and len(lines) == 1, err
+    assert "2000x1000 (W x H) is larger than the frame 640x480" in lines[0] and "up to 640x480" in lines[0], err
+    code, _, err = run_main(base + ["--height", "480", "--width", "640"], capsys)
+    assert code == 0, err

@@ -202,6 +202,11 @@ def test_bad_input_messages(small_frame, tmp_path, capsys):
     code, _, err = run_main(["--checkpoint", fake_ckpt, "--rgb", small_frame / "rgb.png",
                              "--sparse", small_frame / "sparse.png", "--out", tmp_path / "o"], capsys)
     assert code == 2 and "checkpoint not found" in err
+    # a scale that is not a positive, finite number (issue 22, item 10), before the checkpoint is looked at
+    for bad in ("inf", "nan", "0"):
+        code, _, err = run_main(["--checkpoint", fake_ckpt, "--rgb", small_frame / "rgb.png", "--depth_scale", bad,
+                                 "--sparse", small_frame / "sparse.png", "--out", tmp_path / "o"], capsys)
+        assert code == 2 and "--depth_scale must be a positive, finite number" in err, err
 
 
 @pytest.mark.slow

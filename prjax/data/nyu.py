@@ -11,7 +11,9 @@ metres (0 = no reading; raw Kinect depth with holes is fine).
 Preprocessing (the paper's, after sparse-to-dense): resize by
 s0 = max(H / 456, W / 608) of the output (H, W) - 0.5, i.e. 640x480 -> 320x240,
 for the paper's 304x228 - with area interpolation for RGB and nearest neighbour
-for depth (holes and edges are not blended), then a centre crop of (H, W).
+for depth (holes and edges are not blended), then a centre crop of (H, W). A size
+larger than the frame (which this scale would reach by enlarging image and ground
+truth) is refused with a :class:`DataError`.
 Ground truth is valid where depth > 0; the sparse input is ``num_sparse`` (500)
 uniform random valid pixels of the (transformed) ground truth.
 
@@ -122,6 +124,10 @@ class NYUDataset:
         rgb, depth = read_nyu_h5(path)
         h0, w0 = depth.shape
         H, W = self.height, self.width
+        if H > h0 or W > w0:       # the scale below would upsample the frame (and its ground truth)
+            raise DataError(f"the size {W}x{H} (W x H) is larger than the frame {w0}x{h0}: {path}; NYU frames are "
+                            f"cropped (after a scale of at most 1/0.95, the paper's protocol), never enlarged: use "
+                            f"a size up to {w0}x{h0}")
         s0 = max(H / (0.95 * h0), W / (0.95 * w0))  # 0.5 for 480x640 -> 228x304
         rw, rh = int(round(w0 * s0)), int(round(h0 * s0))
         if rh < H or rw < W:

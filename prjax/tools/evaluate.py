@@ -33,8 +33,10 @@ def build_parser():
                    help="comma-separated learning-free baselines to show ('' = none)")
     p.add_argument("--dataset", choices=tuple(DATASET_DEFAULTS), help="evaluation data (None = the config's)")
     p.add_argument("--data_path", type=cli.path, help="dataset root (nyu, kitti) or frame folder (folder)")
-    p.add_argument("--height", type=int, default=0, help="evaluation crop height (0 = the dataset's)")
-    p.add_argument("--width", type=int, default=0, help="evaluation crop width (0 = the dataset's)")
+    p.add_argument("--height", type=int, default=0,
+                   help="evaluation height (0 = the dataset's): a crop of the frame (NYU: of the frame scaled by "
+                        "at most 1.05 to cover it, the paper's protocol); larger than the frame is refused")
+    p.add_argument("--width", type=int, default=0, help="evaluation width (0 = the dataset's); as --height")
     p.add_argument("--depth_scale", type=float, default=256.0, help="folder data: 16-bit PNG value per metre")
     p.add_argument("--max_images", type=int, default=0, help="evaluate only the first N frames (0 = all)")
     p.add_argument("--batch_size", type=int, default=1, help="frames per compiled call")

@@ -17,7 +17,7 @@ import sys
 from typing import Sequence
 
 from prjax import cli
-from prjax.predict import check_min_confidence, check_out_dir, match_frames, predict_frames
+from prjax.predict import check_depth_scale, check_min_confidence, check_out_dir, match_frames, predict_frames
 
 
 def build_parser():
@@ -44,7 +44,8 @@ def build_parser():
 
 
 def _main(args, overrides) -> int:
-    check_min_confidence(args.min_confidence)        # the range before any file is read
+    check_min_confidence(args.min_confidence)        # the ranges before any file is read
+    check_depth_scale(args.depth_scale)
     frames = match_frames(args.rgb, args.sparse, args.gt)
     check_out_dir(frames, args.out, kitti_submission=args.kitti_submission, panels=not args.no_panels,
                   overwrite=args.overwrite)                 # before the network is loaded
