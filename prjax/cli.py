@@ -7,8 +7,8 @@
 * paths: every path argument is made absolute where it comes in (``type=path``), so
   a command works from any directory with relative paths;
 * errors: :func:`run` prints a :class:`~prjax.errors.PRJaxError` as one line on stderr
-  and returns exit status 2 (:class:`~prjax.errors.Interrupted`: 128 + the signal; a bare Ctrl-C:
-  "interrupted" and 130); any other exception is a bug and keeps its traceback.
+  and returns exit status 2 (:class:`~prjax.errors.Interrupted`: 128 + the signal; a bare Ctrl-C or
+  SIGTERM: the one line "interrupted" and 130 / 143); any other exception is a bug and keeps its traceback.
   ``--traceback`` shows the trace of a PRJaxError too.
 
 The commands themselves live in :mod:`prjax.tools` (console scripts ``prjax-train``,
@@ -19,7 +19,9 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import signal
 import sys
+import threading
 import warnings
 from typing import Callable, Sequence
 
@@ -98,24 +100,48 @@ def one_line_warnings():
         warnings.formatwarning = previous
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM (what schedulers and ``kill`` send) while a command runs: stops it like Ctrl-C."""
+    signum = signal.SIGTERM
+
+
+@contextlib.contextmanager
+def sigterm_as_interrupt():
+    """Within (main thread only): SIGTERM raises :class:`Terminated`, so it stops a command the way Ctrl-C's
+    ``KeyboardInterrupt`` does (``finally`` blocks run; training's own handler takes over in its loop)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handle(signum, frame):
+        raise Terminated
+
+    previous = signal.signal(signal.SIGTERM, handle)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
 def run(body: Callable[[argparse.Namespace, list[str]], int | None], p: argparse.ArgumentParser,
         argv: Sequence[str] | None = None) -> int:
     """Parse ``argv`` with ``p`` (overrides split off), run ``body(args, overrides)``; user errors -> exit 2."""
     argv = sys.argv[1:] if argv is None else [str(a) for a in argv]
     traceback = "--traceback" in argv
     try:
-        rest, overrides = split_overrides(argv)
-        args = p.parse_args(rest)
-        prjax.enable_compilation_cache()
-        with one_line_warnings():
-            return int(body(args, overrides) or 0)
+        with sigterm_as_interrupt():
+            rest, overrides = split_overrides(argv)
+            args = p.parse_args(rest)
+            prjax.enable_compilation_cache()
+            with one_line_warnings():
+                return int(body(args, overrides) or 0)
     except PRJaxError as e:
         if traceback:
             raise
         print(f"error: {e}", file=sys.stderr)
         return getattr(e, "exit_code", EXIT_USER_ERROR)
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as e:       # Ctrl-C or SIGTERM outside a loop that handles them: one line
         if traceback:
             raise
         print("interrupted", file=sys.stderr)
-        return 130
+        return 128 + int(getattr(e, "signum", signal.SIGINT))

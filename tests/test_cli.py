@@ -11,6 +11,7 @@ import math
 import os
 import pathlib
 import shutil
+import signal
 import stat
 import subprocess
 import sys
@@ -167,3 +168,33 @@ def test_checkpoint_save_failure_is_one_clean_error(tmp_path):
     r = _train(tmp_path, "--workdir", "run", "--config.checkpoint_every_steps=2", "--config.max_steps=8")
     assert r.returncode == 0, r.stderr[-3000:]
     assert f"resumed from {wd}/checkpoints/{good[-1]}" in r.stdout
+
+
+# ------------------------------------------------------------------ signals
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_sigint_and_sigterm_print_the_same_one_line(signum, capsys):
+    """Issue 22, item 11: outside training's loop both stop a command with 'interrupted' and 128 + signal."""
+    def body(args, overrides):
+        os.kill(os.getpid(), signum)
+        time.sleep(5)                      # the handler interrupts this
+        raise AssertionError("not interrupted")
+
+    handler = signal.getsignal(signal.SIGTERM)
+    assert cli.run(body, cli.parser("x", "x"), []) == 128 + signum
+    assert capsys.readouterr().err == "interrupted\n"
+    assert signal.getsignal(signal.SIGTERM) == handler          # restored
+
+
+def test_sigterm_stops_evaluate_with_one_line(tmp_path):
+    """A real evaluate run (baselines on synthetic frames) sent SIGTERM once it has started."""
+    cmd = [sys.executable, "-u", str(REPO / "evaluate.py"), "--baselines_only", "--config.data.val_size=400",
+           "--out", str(tmp_path / "o")]
+    proc = subprocess.Popen(cmd, cwd=tmp_path, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline().startswith("prjax evaluate:")
+        proc.send_signal(signal.SIGTERM)
+        out, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 143 and err == "interrupted\n", err[-2000:]
