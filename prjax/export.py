@@ -37,6 +37,9 @@ Loading needs only jax, numpy and the standard library::
     out = exp.call(weights, rgb, sparse)        # dict: depth (b, H, W, 1), ...
 
 :func:`load_exported` does exactly that. The command line is :mod:`prjax.tools.export`.
+
+``--out`` (:func:`check_out_file`, checked before the network is loaded): an earlier prjax export there
+is replaced; any other file only with ``--overwrite``; a folder, or a path under a regular file, is refused.
 """
 from __future__ import annotations
 
@@ -60,7 +63,7 @@ from prjax.paths import absolute
 FORMAT = "prjax-jaxexport"
 VERSION = 1
 
-__all__ = ["ExportedModel", "export_checkpoint", "load_exported", "save_exported"]
+__all__ = ["ExportedModel", "check_out_file", "export_checkpoint", "is_export", "load_exported", "save_exported"]
 
 
 def export_checkpoint(ck, height: int, width: int, platforms: Sequence[str] | None = None):
@@ -122,10 +125,39 @@ def _out_names(exp) -> list[str]:
     return names
 
 
-def save_exported(path, exp, weights, meta) -> pathlib.Path:
+def is_export(path) -> bool:
+    """Whether ``path`` is a file this module wrote (a zip whose ``metadata.json`` names :data:`FORMAT`)."""
+    try:
+        with zipfile.ZipFile(path) as z:
+            return json.loads(z.read("metadata.json")).get("format") == FORMAT
+    except Exception:  # noqa: BLE001 -- not a zip, no metadata, not JSON, unreadable: not an export
+        return False
+
+
+def check_out_file(path, overwrite: bool = False) -> pathlib.Path:
+    """``--out`` as an absolute path the export may be written to, else a :class:`UsageError`: a folder, a
+    path under a regular file, or an existing file that is not an earlier prjax export (replaced only with
+    ``overwrite``; the rule of predict's output folder: prjax replaces its own files, nobody else's)."""
+    p = absolute(path)
+    for parent in p.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise UsageError(f"--out {p}: {parent} is a file, not a directory")
+            break
+    if p.is_dir():
+        raise UsageError(f"--out {p} is a folder: give the export's file name, e.g. {p / 'model.jaxexport'}")
+    if p.exists() and not overwrite and not is_export(p):
+        raise UsageError(f"--out {p} exists and is not a prjax export: pass --overwrite to replace it, or "
+                         "choose another name")
+    return p
+
+
+def save_exported(path, exp, weights, meta, overwrite: bool = False) -> pathlib.Path:
     """Write the zip archive described in the module docstring (as ``<path>.tmp``, renamed to ``path``
     when complete; removed on any failure, so a failed export leaves no partial file, and an
-    earlier file at ``path`` stays as it was)."""
+    earlier file at ``path`` stays as it was). ``path`` is checked by :func:`check_out_file` first: an
+    existing file that is not a prjax export is replaced only with ``overwrite``."""
+    check_out_file(path, overwrite)
     try:
         blob = bytes(exp.serialize())
     except ImportError as e:  # jax needs the optional 'flatbuffers' package to serialise

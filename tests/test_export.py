@@ -124,13 +124,13 @@ class _FakeExported:
 
 
 def test_failed_export_leaves_no_tmp_file(tmp_path, monkeypatch):
-    from prjax.errors import OutputError
+    from prjax.errors import OutputError, UsageError
 
     weights, meta = [np.zeros((100, 100), np.float32)], {"format": export_lib.FORMAT}
-    # --out names an existing folder: the archive is written, the final rename fails
+    # --out names an existing folder: refused before anything is written (issue 22, item 2)
     (tmp_path / "m.jaxexport").mkdir()
     (tmp_path / "m.jaxexport" / "x").write_text("x")
-    with pytest.raises(OutputError, match="cannot write the export"):
+    with pytest.raises(UsageError, match="is a folder: give the export's file name"):
         export_lib.save_exported(tmp_path / "m.jaxexport", _FakeExported(), weights, meta)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["m.jaxexport"]
 
@@ -148,3 +148,27 @@ def test_failed_export_leaves_no_tmp_file(tmp_path, monkeypatch):
     monkeypatch.undo()
     p = export_lib.save_exported(tmp_path / "out" / "n.jaxexport", _FakeExported(), weights, meta)
     assert sorted(x.name for x in p.parent.iterdir()) == ["n.jaxexport"]
+
+
+def test_out_is_never_a_users_file_a_folder_or_under_a_file(tmp_path, capsys):
+    """Issue 22, item 2: --out mydoc.txt replaced a user's file; a folder and a path under a file gave
+    errno messages naming an internal .tmp file. All three are one line, before the network is loaded
+    (the checkpoint here does not exist); an earlier export is replaced without --overwrite."""
+    doc = tmp_path / "mydoc.txt"
+    doc.write_text("my notes")
+    (tmp_path / "folder").mkdir()
+    args = ["--checkpoint", tmp_path / "no_such_run", "--height", 32, "--width", 32]
+    for out, message in ((doc, f"--out {doc} exists and is not a prjax export: pass --overwrite"),
+                         (tmp_path / "folder", f"--out {tmp_path / 'folder'} is a folder"),
+                         (doc / "m.jaxexport", f"--out {doc / 'm.jaxexport'}: {doc} is a file, not a directory"),
+                         (doc / "sub" / "m.jaxexport", f"--out {doc / 'sub' / 'm.jaxexport'}: {doc} is a file")):
+        code, _, err = run_main(args + ["--out", out], capsys)
+        lines = err.strip().splitlines()
+        assert code == 2 and len(lines) == 1 and lines[0].startswith(f"error: {message}"), err
+    assert doc.read_text() == "my notes"
+    code, _, err = run_main(args + ["--out", doc, "--overwrite"], capsys)      # allowed: fails on the checkpoint
+    assert code == 2 and "checkpoint not found" in err
+    weights, meta = [np.zeros((4,), np.float32)], {"format": export_lib.FORMAT}
+    p = export_lib.save_exported(tmp_path / "m.jaxexport", _FakeExported(), weights, meta)
+    assert export_lib.is_export(p) and not export_lib.is_export(doc)
+    export_lib.save_exported(p, _FakeExported(), weights, meta)                  # an earlier export: replaced
