@@ -6,6 +6,7 @@ Everything about the files of a run lives here (docs/design.md). Layout of a wor
     workdir/config_changes.jsonl the fields a resumed run changed, with the step it resumed from
     workdir/checkpoints/<step>/  the last ``keep`` checkpoints (periodic + epoch end)
     workdir/best/<step>/         the one checkpoint with the lowest validation RMSE
+    workdir/train.lock           held by the running training (:class:`WorkdirLock`; names its process)
 
 Each checkpoint holds two items:
 
@@ -37,13 +38,16 @@ the Flax module and its variables, checked against the network the config descri
 from __future__ import annotations
 
 import dataclasses
+import errno
 import hashlib
 import json
 import logging
 import math
 import os
 import pathlib
+import socket
 import sys
+import time
 import warnings
 from typing import Any, Sequence
 
@@ -55,7 +59,7 @@ from jax.experimental import multihost_utils
 from prjax import model as model_lib
 from prjax.config import apply_overrides, config_from_dict, config_to_dict, flatten_dict, load_config_file
 from prjax.errors import (CheckpointError, CheckpointSaveError, ConfigError, IncompatibleCheckpointError, OutputError,
-                          PRJaxWarning)
+                          PRJaxWarning, WorkdirBusyError)
 from prjax.paths import absolute, write_text_atomic
 
 log = logging.getLogger("prjax.checkpoint")
@@ -101,6 +105,82 @@ def _quiet_failed_reads() -> None:
     (hundreds while a resume skips checkpoints). Those reports are noise; drop only them."""
     if not getattr(sys.unraisablehook, "prjax_closed_loop_filter", False):
         sys.unraisablehook = _closed_loop_filter(sys.unraisablehook)
+
+
+# ============================================================================ one training per work directory
+LOCK_FILE = "train.lock"
+
+
+class WorkdirLock:
+    """An exclusive lock on a work directory, held by the training that writes it (process 0 of a run).
+
+    ``fcntl.flock`` on ``workdir/train.lock``: the kernel releases it when the holder exits in any way
+    (``kill -9`` included), so a lock left behind by a dead process never blocks a later run. The holder
+    writes its pid, host, start time and command line into the file; a second training is refused with a
+    :class:`~prjax.errors.WorkdirBusyError` naming them. On a filesystem without locks (or without
+    ``fcntl``) the run goes on unlocked, with a warning.
+    """
+
+    def __init__(self, workdir):
+        self.path = absolute(workdir) / LOCK_FILE
+        self._fd: int | None = None
+
+    def holder(self) -> str:
+        """The holder as written in the lock file ('another process' when unreadable)."""
+        try:
+            h = json.loads(self.path.read_text())
+            return f"pid {h['pid']} on {h['host']}, started {h['started']}: {h['command']}"
+        except (OSError, ValueError, KeyError, TypeError):
+            return "another process"
+
+    def acquire(self) -> "WorkdirLock":
+        try:
+            import fcntl  # noqa: PLC0415 -- POSIX only
+        except ImportError:
+            _warn_unlocked(self.path, "no fcntl on this platform")
+            return self
+        try:
+            fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+        except OSError as e:
+            raise OutputError(f"cannot create the lock file {self.path} in the work directory: {e}") from e
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as e:
+            os.close(fd)
+            if e.errno in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
+                raise WorkdirBusyError(
+                    f"the work directory {self.path.parent} is in use by another training ({self.holder()}); "
+                    "wait for it to finish or stop it, or use another --workdir") from None
+            _warn_unlocked(self.path, str(e))
+            return self
+        self._fd = fd
+        info = {"pid": os.getpid(), "host": socket.gethostname(),
+                "started": time.strftime("%Y-%m-%d %H:%M:%S"), "command": " ".join(sys.argv)[:300]}
+        try:
+            os.ftruncate(fd, 0)
+            os.write(fd, (json.dumps(info) + "\n").encode())
+        except OSError as e:
+            log.debug("cannot write the holder into %s: %s", self.path, e)
+        return self
+
+    def release(self) -> None:
+        if self._fd is None:
+            return
+        import fcntl  # noqa: PLC0415
+
+        fd, self._fd = self._fd, None
+        try:
+            os.ftruncate(fd, 0)            # no stale holder text once the run is over
+            fcntl.flock(fd, fcntl.LOCK_UN)
+        except OSError as e:
+            log.debug("releasing %s: %s", self.path, e)
+        finally:
+            os.close(fd)
+
+
+def _warn_unlocked(path, why: str) -> None:
+    warnings.warn(f"cannot lock {path} ({why}): a second training in this work directory would not be refused",
+                  PRJaxWarning, stacklevel=3)
 
 
 # ============================================================================ checks

@@ -43,6 +43,10 @@ class OutputError(PRJaxError, OSError):
     """A run output (log, picture, prediction) could not be written: disk full, permission denied, a bad path."""
 
 
+class WorkdirBusyError(PRJaxError, OSError):
+    """The work directory is in use by another running training (its lock names the process)."""
+
+
 class CheckpointSaveError(OutputError):
     """A checkpoint could not be saved (orbax failed, often in its background thread)."""
 

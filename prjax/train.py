@@ -582,8 +582,9 @@ def train_and_evaluate(config: ml_collections.ConfigDict, workdir) -> dict:
     ``val`` metrics (main variant) and ``val_variants``, ``best_rmse``,
     ``resumed_from`` (step or None), ``compile_seconds`` and ``seconds``.
     Raises :class:`~prjax.errors.ConfigError` for config errors (before any compilation),
-    :class:`~prjax.errors.IncompatibleCheckpointError` when ``workdir`` holds a run of a
-    different model, :class:`~prjax.errors.NonFiniteLossError` on a NaN/inf loss and
+    :class:`~prjax.errors.WorkdirBusyError` when another training holds ``workdir``'s lock
+    (:class:`prjax.checkpoint.WorkdirLock`), :class:`~prjax.errors.IncompatibleCheckpointError` when
+    ``workdir`` holds a run of a different model, :class:`~prjax.errors.NonFiniteLossError` on a NaN/inf loss and
     :class:`~prjax.errors.CheckpointSaveError` when a checkpoint cannot be written.
     """
     t_start = time.time()
@@ -642,7 +643,7 @@ class Run:
         self.config, self.workdir, self.t_start = config, workdir, t_start
         self.proc, self.nproc = jax.process_index(), jax.process_count()
         self.primary = self.proc == 0
-        self.ckpts = self.train_iter = self.pbar = None
+        self.ckpts = self.train_iter = self.pbar = self.lock = None
 
     def say(self, *a) -> None:
         if self.primary:
@@ -658,6 +659,8 @@ class Run:
             workdir.mkdir(parents=True, exist_ok=True)
         except OSError as e:
             raise OutputError(f"cannot create the work directory {workdir}: {e}") from e
+        if self.primary:               # one training per work directory (released by close())
+            self.lock = ckpt_lib.WorkdirLock(workdir).acquire()
         self.ckpts = ckpt_lib.Checkpoints(workdir, keep=config.keep_checkpoints, primary=self.primary)
         resuming = self.ckpts.latest_step() is not None
         changes = {}
@@ -892,8 +895,12 @@ class Run:
             if self.ckpts is not None:
                 self.ckpts.close(quiet=quiet)
         finally:
-            if self.train_iter is not None:
-                self.train_iter.close()
+            try:
+                if self.train_iter is not None:
+                    self.train_iter.close()
+            finally:
+                if self.lock is not None:      # after the last save has finished
+                    self.lock.release()
 
     def summary(self) -> dict:
         if self.primary:

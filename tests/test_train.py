@@ -615,3 +615,50 @@ def test_metrics_stay_on_the_device_between_log_steps(base_run, tmp_path, monkey
     ref = losses_by_step(base_run[0])
     for r in logged:
         assert r["loss"] == pytest.approx(np.mean([ref[s] for s in range(r["step"] - 7, r["step"] + 1)]), rel=1e-4)
+
+
+HOLD_LOCK = """
+import sys, time
+sys.path.insert(0, sys.argv[2])
+from prjax.checkpoint import WorkdirLock
+WorkdirLock(sys.argv[1]).acquire()
+print("locked", flush=True)
+time.sleep(120)
+"""
+
+
+def test_a_second_training_in_one_work_directory_is_refused(tmp_path, capsys):
+    """Issue 22, item 1: a training is refused while another one holds the work directory, with one line
+    naming that process, and touches none of its files; once the holder is killed (-9, its lock file
+    left behind) the next run takes the directory."""
+    from conftest import call_main
+    from prjax.errors import WorkdirBusyError
+    from prjax.tools import train as train_cli
+
+    wd = tmp_path / "run"
+    wd.mkdir()
+    (wd / "train.jsonl").write_text('{"step": 1, "loss": 1.0}\n')
+    holder = subprocess.Popen([sys.executable, "-c", HOLD_LOCK, str(wd), str(REPO)], stdout=subprocess.PIPE,
+                              text=True)
+    try:
+        assert holder.stdout.readline().strip() == "locked"
+        with pytest.raises(WorkdirBusyError, match=f"in use by another training \\(pid {holder.pid} on "):
+            train_lib.train_and_evaluate(small_config(max_steps=2), str(wd))
+        code, _, err = call_main(train_cli.main, ["--workdir", wd, "--config.data.height=32",
+                                                  "--config.data.width=48", "--config.progress_bar=False"], capsys)
+        lines = err.strip().splitlines()
+        assert code == 2 and len(lines) == 1 and f"pid {holder.pid}" in lines[0], err
+        assert lines[0].startswith(f"error: the work directory {wd} is in use by another training"), err
+        assert (wd / "train.jsonl").read_text() == '{"step": 1, "loss": 1.0}\n'
+        assert not (wd / "checkpoints").exists() and not (wd / "config.json").exists()
+    finally:
+        holder.kill()
+        holder.wait(timeout=30)
+    assert (wd / "train.lock").is_file()                    # left behind by the dead process
+    lock = ckpt_lib.WorkdirLock(wd).acquire()               # ... and it does not block
+    assert json.loads((wd / "train.lock").read_text())["pid"] == os.getpid()
+    with pytest.raises(WorkdirBusyError, match=f"pid {os.getpid()}"):
+        ckpt_lib.WorkdirLock(wd).acquire()                  # another open file description conflicts
+    lock.release()
+    assert (wd / "train.lock").read_text() == ""
+    ckpt_lib.WorkdirLock(wd).acquire().release()
