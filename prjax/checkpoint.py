@@ -45,6 +45,7 @@ import logging
 import math
 import os
 import pathlib
+import re
 import socket
 import sys
 import time
@@ -280,7 +281,7 @@ def _cause(e: BaseException) -> str:
         chain.append(e)
         e = e.__cause__ or e.__context__
     pick = next((x for x in reversed(chain) if isinstance(x, OSError)), chain[-1])
-    return f"{type(pick).__name__}: {str(pick)[:400]}"
+    return f"{type(pick).__name__}: {' '.join(str(pick).split())}"     # in full, on one line
 
 
 def finished_steps(folder) -> list[int]:
@@ -320,7 +321,8 @@ class Checkpoints:
         self.primary = primary
         self._filter = _OrbaxErrorFilter()
         logging.getLogger("absl").addFilter(self._filter)
-        self._pending: list[int] = []     # steps whose asynchronous save may still fail
+        self._pending: list[tuple[str, int]] = []    # (folder, step) of saves that may still fail
+        _quiet_failed_reads()            # a failed write leaves tensorstore reports, as a failed read does
         try:
             self.latest = _manager(self.workdir / "checkpoints", max_to_keep=max(1, int(keep)), best=False)
             self.best = _manager(self.workdir / "best", max_to_keep=1, best=True)
@@ -333,10 +335,18 @@ class Checkpoints:
         good = finished_steps(self.workdir / "checkpoints")
         last = f"step {good[-1]} in {self.workdir / 'checkpoints'}" if good else "none"
         cause = _cause(e)
-        if self._filter.first and self._filter.first not in cause:
-            cause += f" (orbax: {self._filter.first[:300]})"
+        first = self._filter.first
+        if first:           # orbax's thread report, without its "[process=0][thread=...] ... raised an exception: "
+            first = re.sub(r"^(\[[^\]]*\])+\s*[^:]*raised an exception:\s*", "", first)
+            if first not in cause and cause.split(": ", 1)[-1] not in first:
+                cause += f" (orbax: {first})"
         return CheckpointSaveError(f"cannot {what} in the work directory {self.workdir}: {cause}. The run stopped; "
                                    f"the last good checkpoint is {last}.")
+
+    def _unfinished(self) -> list[int]:
+        """The steps asked to be saved that are not complete on disk (the ones a failure really lost)."""
+        done = {folder: set(finished_steps(self.workdir / folder)) for folder in STEP_FOLDERS}
+        return sorted({step for folder, step in self._pending if step not in done[folder]})
 
     def _guard(self, what: str, fn, *args, **kwargs):
         try:
@@ -344,7 +354,7 @@ class Checkpoints:
         except CheckpointSaveError:
             raise
         except Exception as e:  # noqa: BLE001 -- orbax raises many kinds; all mean "this save failed"
-            steps = ", ".join(map(str, self._pending)) or "?"
+            steps = ", ".join(map(str, self._unfinished())) or "?"
             raise self._error(e, f"{what} (step(s) {steps})") from e
 
     # ------------------------------------------------------------------ save
@@ -352,7 +362,7 @@ class Checkpoints:
         """Asynchronously save ``state_dict`` (host numpy) and the JSON ``data`` at ``step``."""
         if step in self.latest.all_steps():
             return
-        self._pending.append(int(step))
+        self._pending.append(("checkpoints", int(step)))
         self._guard("save a checkpoint", self.latest.save, int(step), args=ocp.args.Composite(
             state=ocp.args.StandardSave(with_checksum(_host_copy(state_dict))),
             data=ocp.args.JsonSave(with_checksum(dict(data), json_item=True))))
@@ -370,7 +380,7 @@ class Checkpoints:
         """Save to ``best/`` if ``rmse`` beats the best so far; returns whether it did."""
         if not math.isfinite(rmse) or rmse >= self.best_rmse() or step in self.best.all_steps():
             return False
-        self._pending.append(int(step))
+        self._pending.append(("best", int(step)))
         self._guard("save the best checkpoint", self.best.save, int(step), args=ocp.args.Composite(
             state=ocp.args.StandardSave(with_checksum(_host_copy(state_dict))),
             data=ocp.args.JsonSave(with_checksum(dict(data), json_item=True))),

@@ -662,3 +662,59 @@ def test_a_second_training_in_one_work_directory_is_refused(tmp_path, capsys):
     lock.release()
     assert (wd / "train.lock").read_text() == ""
     ckpt_lib.WorkdirLock(wd).acquire().release()
+
+
+@pytest.fixture()
+def small_disk(tmp_path):
+    """A 2 MB tmpfs (needs root with CAP_SYS_ADMIN; skipped otherwise), unmounted afterwards."""
+    d = tmp_path / "disk"
+    d.mkdir()
+    r = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=2m", "tmpfs", str(d)], capture_output=True, text=True)
+    if r.returncode != 0:
+        pytest.skip(f"cannot mount a small tmpfs to fill up ({r.stderr.strip() or r.returncode}): needs root")
+    try:
+        yield d
+    finally:
+        subprocess.run(["umount", "-l", str(d)], capture_output=True)
+
+
+def test_disk_full_during_a_save_is_one_line_with_the_os_error_and_the_lost_steps(small_disk, capfd):
+    """Issue 22, item 8: a disk that fills up during a save gives one error naming the OS error in full and
+    only the steps that were really lost, and none of tensorstore's 'Event loop is closed' reports."""
+    small = {"step": np.asarray(2), "params": {"w": np.ones((64, 64), np.float32)}}
+    big = {"step": np.asarray(4),                               # 4 MB of noise (no compression) > the disk
+           "params": {"w": np.random.default_rng(0).random((1024, 1024), np.float32)}}
+    c = ckpt_lib.Checkpoints(small_disk, keep=3)
+    try:
+        c.save(2, small, {"train_iterator": {"epoch": 0, "position": 2}})
+        c.wait()
+        c.save(4, big, {"train_iterator": {"epoch": 0, "position": 4}})
+        with pytest.raises(ckpt_lib.CheckpointSaveError) as info:
+            c.wait()
+    finally:
+        c.close(quiet=True)
+    msg = str(info.value)
+    assert "\n" not in msg and "No space left on device" in msg, msg
+    assert "(step(s) 4)" in msg and "last good checkpoint is step 2" in msg, msg
+    import gc
+    gc.collect()
+    err = capfd.readouterr().err
+    assert "Event loop is closed" not in err and "Traceback" not in err, err[-3000:]
+    assert ckpt_lib.finished_steps(small_disk / "checkpoints") == [2]
+
+
+def test_save_errors_are_not_cut_and_name_only_unfinished_steps(tmp_path):
+    long = "Failed writing: " + "/x" * 300 + ": Failed to write 10817536 bytes to file 12: No space left on device"
+    assert ckpt_lib._cause(ValueError(long)).endswith("No space left on device")      # was cut at 400 characters
+    c = ckpt_lib.Checkpoints(tmp_path, keep=3)
+    try:
+        c.save(2, {"step": np.asarray(2), "params": {"w": np.ones(3, np.float32)}}, {"p": 2})
+        c.wait()
+        c._pending = [("checkpoints", 2), ("checkpoints", 4), ("best", 2)]
+        assert c._unfinished() == [2, 4]                # 2 is saved in checkpoints/, not in best/
+        c._pending = [("checkpoints", 2), ("checkpoints", 4)]
+        err = c._error(OSError(28, "No space left on device"), f"save a checkpoint (step(s) {c._unfinished()})")
+        assert "[4]" in str(err) and "last good checkpoint is step 2" in str(err)
+    finally:
+        c._pending = []
+        c.close()
