@@ -13,7 +13,13 @@ Each checkpoint holds two items:
 * ``state`` -- ``flax.serialization.to_state_dict(TrainState)``: step, params,
   opt_state, batch_stats, rng, as host numpy arrays (one replica);
 * ``data``  -- JSON: the training ``BatchIterator.state()`` (so a resumed run
-  sees the same batches), the epoch, and the best validation RMSE so far.
+  sees the same batches), the epoch, the best validation RMSE so far, and
+  ``model``: the run's ``config.model`` (:func:`model_settings`). The settings
+  that do not show in the array shapes (plane setup, depth range, guided-filter
+  radius and eps, ...) thus travel with every checkpoint, also one copied away
+  from its ``config.json``; :func:`load_checkpoint` refuses a config that
+  disagrees with them. Slim inference checkpoints carry the same ``data`` item
+  (``model`` only); checkpoints saved before it existed load unchecked.
   In a multi-process run orbax writes it from process 0; the state
   ``{"epoch", "position"}`` is the same on every process (all shards have
   the same number of batches per epoch), so each process restores it into
@@ -620,6 +626,30 @@ def _shipped(path) -> pathlib.Path | None:
     return cand if cand is not None and cand.exists() else None
 
 
+MODEL_KEY = "model"       # the data item's copy of config.model
+
+
+def model_settings(config) -> dict:
+    """``config.model`` as saved in every checkpoint's data item (:data:`MODEL_KEY`)."""
+    return config_to_dict(config)["model"]
+
+
+def saved_model_settings(step_dir) -> dict | None:
+    """The ``config.model`` a checkpoint was saved with (its data item), or None for checkpoints without it."""
+    d = pathlib.Path(step_dir) / "data"
+    if not d.is_dir():
+        return None
+    _quiet_failed_reads()
+    try:
+        data = ocp.Checkpointer(ocp.JsonCheckpointHandler()).restore(d)
+    except Exception as e:  # noqa: BLE001 -- orbax raises many kinds; all mean "unreadable"
+        raise CheckpointError(f"cannot read the data item of checkpoint {step_dir}: {type(e).__name__}: {e}") from e
+    if not isinstance(data, dict):
+        raise CheckpointError(f"checkpoint {step_dir}: its data item is not a JSON object")
+    model = verify_checksum(data, f"checkpoint {step_dir}", json_item=True).get(MODEL_KEY)
+    return model if isinstance(model, dict) else None
+
+
 def save_inference_checkpoint(ck: "Checkpoint", out) -> pathlib.Path:
     """Write the network of ``ck`` as a slim work directory ``out`` (``config.json`` and
     ``checkpoints/<step>/`` holding only ``params``, ``batch_stats`` and ``step``: no optimiser state,
@@ -635,6 +665,8 @@ def save_inference_checkpoint(ck: "Checkpoint", out) -> pathlib.Path:
     try:
         with ocp.StandardCheckpointer() as c:
             c.save(step_dir / "state", with_checksum(tree))
+        ocp.Checkpointer(ocp.JsonCheckpointHandler()).save(
+            step_dir / "data", with_checksum({MODEL_KEY: model_settings(ck.config)}, json_item=True))
     except Exception as e:  # noqa: BLE001 -- orbax raises many kinds
         raise OutputError(f"cannot write the checkpoint {step_dir}: {_cause(e)}") from e
     return out
@@ -665,7 +697,8 @@ def load_checkpoint(path, config=None, which: str = "best") -> Checkpoint:
     Args:
       path: a training work directory, its ``checkpoints/`` or ``best/`` folder, or a step dir.
       config: an explicit config (ConfigDict) or None for the ``config.json`` saved by training.
-        When both exist their model settings must agree (``model.dtype`` may differ).
+        When both exist their model settings must agree (``model.dtype`` may differ), and so must the
+        settings saved in the checkpoint itself (:func:`saved_model_settings`), with or without config.json.
       which: "best" (lowest validation RMSE, the default) or "latest" for a work directory.
 
     Raises:
@@ -684,6 +717,14 @@ def load_checkpoint(path, config=None, which: str = "best") -> Checkpoint:
             raise CheckpointError(f"--config does not match the config checkpoint {step_dir} was trained with "
                                   f"({workdir / CONFIG_FILE}): {lines}. Omit --config to use the saved one.")
     cfg = config if config is not None else config_from_dict(saved)
+    trained = saved_model_settings(step_dir)
+    if trained is not None:
+        diffs = model_differences({"model": trained}, {"model": model_settings(cfg)})
+        if diffs:
+            source = "--config" if config is not None else str(workdir / CONFIG_FILE)
+            lines = "; ".join(f"{k}={a!r} in the checkpoint, {b!r} in {source}" for k, (a, b) in diffs.items())
+            raise CheckpointError(f"checkpoint {step_dir} was trained with other model settings than its config "
+                                  f"describes: {lines}. Use the config it was trained with.")
     try:
         model = model_lib.build_model(cfg.model)
     except ValueError as e:

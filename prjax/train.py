@@ -843,7 +843,8 @@ class Run:
     def _data_item(self) -> dict:
         return {"train_iterator": self.train_iter.state(), "step": self.step,
                 "epoch": self.step // self.steps_per_epoch,
-                "best_rmse": self.best_rmse if math.isfinite(self.best_rmse) else None}
+                "best_rmse": self.best_rmse if math.isfinite(self.best_rmse) else None,
+                ckpt_lib.MODEL_KEY: ckpt_lib.model_settings(self.config)}
 
     def _host_state_dict(self):
         return serialization.to_state_dict(self.task.host_state(self.state))

@@ -271,3 +271,38 @@ def test_a_size_larger_than_the_nyu_frame_is_refused(realdata, tmp_path, capsys)
     assert "2000x1000 (W x H) is larger than the frame 640x480" in lines[0] and "up to 640x480" in lines[0], err
     code, _, err = run_main(base + ["--height", "480", "--width", "640"], capsys)
     assert code == 0, err
+
+
+@pytest.mark.slow
+def test_a_checkpoint_without_config_json_refuses_other_model_settings(tiny_workdir, tmp_path, capsys):
+    """Issue 22, item 4: a checkpoint copied away from its config.json, evaluated with a --config whose
+    plane setup differs (same array shapes), gave wrong numbers silently. Every checkpoint now carries
+    its model settings; a disagreement is one line. Checkpoints saved without them still load."""
+    step = ckpt_lib.finished_steps(tiny_workdir / "checkpoints")[-1]
+    bare = tmp_path / "bare" / str(step)
+    shutil.copytree(tiny_workdir / "checkpoints" / str(step), bare)
+    cfg_file = REPO / "configs" / "synthetic_tiny.py"
+    assert ckpt_lib.saved_model_settings(bare)["plane_setup"] == "UR"
+    for override, field in (("model.plane_setup=UA", "model.plane_setup='UR' in the checkpoint, 'UA' in --config"),
+                            ("model.gf_radius=2", "model.gf_radius=4 in the checkpoint, 2 in --config"),
+                            ("model.max_depth=80.0", "model.max_depth=10.0 in the checkpoint, 80.0 in --config")):
+        code, _, err = run_main(["--checkpoint", bare, "--config", cfg_file, f"--config.{override}",
+                                 "--out", tmp_path / "o"], capsys)
+        lines = err.strip().splitlines()
+        assert code == 2 and len(lines) == 1 and field in lines[0], err
+        assert lines[0].startswith(f"error: checkpoint {bare} was trained with other model settings"), err
+    # an inference-time setting may differ; the settings that match load
+    ck = ckpt_lib.load_for_inference(bare, cfg_file, ["model.dtype=bfloat16"])
+    assert ck.config.model.plane_setup == "UR"
+    # a config.json that was edited after training is caught the same way
+    wd = tmp_path / "edited"
+    shutil.copytree(tiny_workdir / "checkpoints", wd / "checkpoints")
+    saved = json.loads((tiny_workdir / "config.json").read_text())
+    saved["model"]["plane_setup"] = "DA"
+    (wd / "config.json").write_text(json.dumps(saved))
+    with pytest.raises(ckpt_lib.CheckpointError, match=r"model.plane_setup='UR' in the checkpoint, 'DA' in .*config.json"):
+        ckpt_lib.load_checkpoint(wd)
+    # a checkpoint saved before the settings were (the shipped one has none): loads unchecked
+    shutil.rmtree(bare / "data")
+    assert ckpt_lib.saved_model_settings(bare) is None
+    assert ckpt_lib.load_for_inference(bare, cfg_file, ["model.plane_setup=UA"]).config.model.plane_setup == "UA"

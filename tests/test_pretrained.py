@@ -68,6 +68,7 @@ def test_ship_writes_a_slim_loadable_copy_and_never_overwrites(tiny_workdir, tmp
     orig = ckpt_lib.load_checkpoint(tiny_workdir, which="latest")
     slim = ckpt_lib.load_checkpoint(out)
     assert slim.step == orig.step and slim.config.model.inference_max_side == 48
+    assert ckpt_lib.saved_model_settings(slim.path)["plane_setup"] == orig.config.model.plane_setup   # issue 22
     for a, b in zip(*(jax.tree.leaves(c.variables) for c in (orig, slim))):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     size = lambda d: sum(p.stat().st_size for p in d.rglob("*") if p.is_file())   # noqa: E731
