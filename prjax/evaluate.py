@@ -33,6 +33,11 @@ warm-up call per method and input shape).
 Outputs in ``--out``: ``metrics.json`` (configuration, per-image and aggregated
 numbers of every method, in table units and SI) and ``metrics.txt`` (the table).
 
+Sparse points beyond the model's range (:mod:`prjax.depth`): PR-Net's output keeps their measured
+values at their pixels; their number and share are in ``metrics.json``
+(``methods.prnet.sparse_beyond_range``, per image ``sparse_beyond_range``) and, when there are any,
+in a ``warning:`` line on stderr and a ``note:`` line under the table.
+
 Checkpoints are loaded by :func:`prjax.checkpoint.load_checkpoint`; the command line
 (``python evaluate.py``) is :mod:`prjax.tools.evaluate`. Bad input (missing files,
 frames without sparse points, ...) raises a :class:`~prjax.errors.PRJaxError`.
@@ -51,6 +56,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from prjax import baselines as bl
+from prjax import depth as depth_lib
 from prjax import metrics as metrics_lib
 from prjax.checkpoint import Checkpoint
 from prjax.config import config_to_dict
@@ -278,6 +284,8 @@ def evaluate(cfg, checkpoint: Checkpoint | None = None, *, regression: Checkpoin
             row.update(to_units(vals, u) if nv > 0 else {k: None for k in metrics_lib.METRIC_KEYS})
             per_image[method].append(row)
 
+    beyond: dict[str, list[dict]] = {}     # PR-Net: sparse points beyond the model's range, per frame
+
     every = max(1, len(ds) // 10)
     for batch in _iter_batches(ds, batch_size, int(cfg.data.num_workers)):
         check_sparse_frames(batch)
@@ -292,6 +300,11 @@ def evaluate(cfg, checkpoint: Checkpoint | None = None, *, regression: Checkpoin
             out = timer.run_device(method, fn, ck.variables, jnp.asarray(padded["rgb"]),
                                    jnp.asarray(padded["sparse"]), n_images=n)
             record(method, metrics_lib.depth_metrics(out["depth"][:n], gt, max_depth), names)
+            if "planes" in out:
+                recs = depth_lib.beyond_range(padded["sparse"][:n], np.asarray(out["planes"])[:n])
+                beyond.setdefault(method, []).extend(recs)
+                for row, br in zip(per_image[method][-n:], recs):
+                    row["sparse_beyond_range"] = br["points"]
         for method in baselines:
             preds = []
             for sp in batch["sparse"]:
@@ -335,9 +348,19 @@ def evaluate(cfg, checkpoint: Checkpoint | None = None, *, regression: Checkpoin
             "seconds_per_image": timer.summary(m),
             "per_image": per_image[m],
         }
+    notes = []
+    for m, recs in beyond.items():
+        total = _sum_beyond(recs)
+        results["methods"][m]["sparse_beyond_range"] = total
+        if total["points"]:
+            notes.append(f"{labels[m]}: in {total['frames']} of {len(recs)} frames "
+                         f"{depth_lib.describe_beyond_range(total)}"
+                         + (" (the range of the first such frame)" if total["frames"] > 1 else ""))
+    for note in notes:
+        print(f"warning: {note}", file=sys.stderr, flush=True)
     rows = [(labels[m], results["methods"][m]["aggregate"], results["methods"][m]["seconds_per_image"])
             for m in methods]
-    table = format_table(rows, u)
+    table = format_table(rows, u) + "".join(f"\nnote: {note}" for note in notes)
     head = (f"{cfg.data.dataset}{' ' + cfg.data.scene if cfg.data.dataset == 'synthetic' else ''}: "
             f"{n_frames} frames ({', '.join('x'.join(map(str, s[::-1])) for s in sorted(shapes))} WxH), "
             f"mean over {accs[methods[0]].count} frames with ground truth")
@@ -353,6 +376,16 @@ def evaluate(cfg, checkpoint: Checkpoint | None = None, *, regression: Checkpoin
             raise OutputError(f"cannot write the evaluation results in {out}: {e}") from e
         say(f"wrote {out / 'metrics.json'} and {out / 'metrics.txt'}")
     return results
+
+
+def _sum_beyond(recs: list[dict]) -> dict:
+    """Frames' :func:`prjax.depth.beyond_range` records summed (``range_m`` / ``planes_m``: of the first
+    frame with such points, else of the first frame); ``frames``: how many have any."""
+    hit = [r for r in recs if r["points"]]
+    points, of = sum(r["points"] for r in recs), sum(r["of"] for r in recs)
+    first = (hit or recs)[0]
+    return {"points": points, "of": of, "share": points / of if of else 0.0, "frames": len(hit),
+            "range_m": first["range_m"], "planes_m": first["planes_m"]}
 
 
 def json_default(x):

@@ -7,7 +7,9 @@
 What is exported: ``f(weights, rgb, sparse) -> {"depth", "plane_index", "confidence", "planes"}``
 (regression networks: ``{"depth"}``), the eval-mode forward pass of
 :func:`prjax.model.forward`, with the planes computed inside from the sparse input
-(``pr.make_planes``, the config's setup and depth range).
+(``pr.make_planes``, the config's setup and depth range), and the read-out of
+:func:`prjax.model.inference_outputs` (as predict: the measured value at a sparse point beyond
+the model's range, :mod:`prjax.depth`).
 
 * Shapes: ``rgb`` float32 ``(b, H, W, 3)`` in [0, 1], ``sparse`` float32 ``(b, H, W, 1)`` in
   metres (0 = none). The batch ``b`` is symbolic (``jax.export.symbolic_shape``): any batch
@@ -57,7 +59,7 @@ import numpy as np
 
 from prjax.config import config_to_dict
 from prjax.errors import OutputError, UsageError
-from prjax.model import INFERENCE_KEYS, forward
+from prjax.model import INFERENCE_KEYS, forward, inference_outputs
 from prjax.paths import absolute
 
 FORMAT = "prjax-jaxexport"
@@ -82,7 +84,7 @@ def export_checkpoint(ck, height: int, width: int, platforms: Sequence[str] | No
 
     def infer(weights, rgb, sparse):
         out = forward(model, mc, jax.tree.unflatten(treedef, weights), rgb, sparse)
-        return {k: out[k] for k in INFERENCE_KEYS if k in out}
+        return inference_outputs(out, sparse, INFERENCE_KEYS)
 
     (b,) = jax.export.symbolic_shape("b")
     specs = ([jax.ShapeDtypeStruct(np.shape(x), jnp.asarray(x).dtype) for x in leaves],

@@ -369,14 +369,26 @@ def _resize_outputs(out: dict, size) -> dict:
     return res
 
 
+def inference_outputs(out: dict, sparse, keys: Sequence[str]) -> dict:
+    """The outputs ``keys`` of :func:`forward`, the depth with the measured value at every sparse point
+    beyond the model's range (:func:`prjax.depth.keep_measured`; PR-Net only: the regression net has no planes).
+    The one read-out of inference (``inference_fn``) and of the exported function (``prjax.export``)."""
+    out = dict(out)
+    if "planes" in out and "depth" in out:
+        out["depth"] = depth_lib.keep_measured(out["depth"], sparse, out["planes"])
+    return {k: out[k] for k in keys if k in out}
+
+
 @functools.lru_cache(maxsize=None)
 def _inference_fn(model_config: ml_collections.FrozenConfigDict, keys: tuple) -> Callable:
     model = build_model(model_config)
 
-    @jax.jit
-    def infer(variables, rgb, sparse, prior_dense=None):
+    @functools.partial(jax.jit, static_argnames="keep")
+    def infer(variables, rgb, sparse, prior_dense=None, keep=True):
         out = forward(model, model_config, variables, rgb, sparse, prior_dense=prior_dense)
-        return {k: out[k] for k in keys if k in out}
+        if keep:
+            return inference_outputs(out, sparse, keys)
+        return {k: out[k] for k in keys + ("planes",) if k in out}
 
     linear = model_config.get("prior_fill", "pushpull") == "linear" and model_config.get("prior") == "pyramid"
     max_side = int(model_config.get("inference_max_side", 0) or 0)
@@ -386,10 +398,13 @@ def _inference_fn(model_config: ml_collections.FrozenConfigDict, keys: tuple) ->
     def infer_host(variables, rgb, sparse):
         h, w = np.shape(rgb)[1:3]
         size = working_size(h, w, max_side)
-        if size != (h, w):
-            rgb, sparse = resize_inputs(rgb, sparse, size)
-        out = infer(variables, rgb, sparse, prior_dense_for(sparse) if linear else None)
-        return _resize_outputs(out, (h, w)) if size != (h, w) else out
+        if size == (h, w):
+            return infer(variables, rgb, sparse, prior_dense_for(sparse) if linear else None)
+        small_rgb, small_sparse = resize_inputs(rgb, sparse, size)
+        out = _resize_outputs(infer(variables, small_rgb, small_sparse, prior_dense_for(small_sparse) if linear
+                                    else None, keep=False), (h, w))
+        # the measured points beyond the range at the frame's own pixels (not smeared by the resize)
+        return {k: np.asarray(v) for k, v in inference_outputs(out, sparse, keys).items()}
 
     return infer_host
 
@@ -408,5 +423,8 @@ def inference_fn(model_config, keys: Sequence[str] = INFERENCE_KEYS) -> Callable
     long side exceeds N at that size (points kept, RGB area-averaged) and resizes the outputs back, so
     the network sees scenes at about the scale it was trained at (pretrained/RESEARCH.md). With either,
     the function is a host wrapper around the compiled network (NumPy outputs).
+
+    At a sparse point beyond the model's range the depth is the measured value (:func:`inference_outputs`,
+    the decision documented in :mod:`prjax.depth`), at the frame's own resolution.
     """
     return _inference_fn(ml_collections.FrozenConfigDict(model_config), tuple(keys))

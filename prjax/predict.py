@@ -31,7 +31,10 @@ Outputs in ``--out``, per frame (named by the RGB file's stem):
 * ``<stem>.npy``       dense depth, float32 (H, W) metres;
 * ``<stem>_panel.png`` RGB, sparse points, predicted depth, plane-index map, confidence map,
                        and ground truth + error map when ``--gt`` is given;
-* ``predictions.json`` per-frame sizes, seconds and (with ``--gt``) RMSE / MAE of the network and
+* ``predictions.json`` per-frame sizes, seconds, ``beyond_range`` (PR-Net: the sparse points beyond the
+                       model's range, whose measured values the output keeps at their pixels, with
+                       the range; a ``warning:`` line on stderr when there are any: :mod:`prjax.depth`)
+                       and (with ``--gt``) RMSE / MAE of the network and
                        of the learning-free baselines (linear interpolation, classical fill,
                        nearest neighbour, mean sparse depth) on the same frame, NaN / inf
                        input pixels read as 0; ``files``: every file predict wrote in ``--out``.
@@ -73,6 +76,7 @@ import jax
 import numpy as np
 
 from prjax import baselines as bl
+from prjax import depth as depth_lib
 from prjax import viz
 from prjax.data import units
 from prjax.data.folder import DepthFiles, load_frame
@@ -330,6 +334,11 @@ def predict_frames(ck, frames, out_dir, *, depth_scale: float = 256.0, kitti_sub
                    "depth_min": float(depth.min()), "depth_max": float(depth.max())}
             if gt_path is not None:
                 rec["gt_nonfinite"] = st["gt_nonfinite"]
+            if is_pr:       # sparse points the model cannot reach keep their measured values (prjax.depth)
+                rec["beyond_range"] = depth_lib.beyond_range(s["sparse"][None], np.asarray(res["planes"]))[0]
+                if rec["beyond_range"]["points"]:
+                    print(f"warning: {name}: {depth_lib.describe_beyond_range(rec['beyond_range'])}",
+                          file=sys.stderr, flush=True)
             if depth.max() > 65535 / 256.0:
                 say(f"warning: {name}: depth up to {depth.max():.1f} m is clipped to 255.996 m in the 16-bit PNG")
             if (nonpos := int((depth <= 0).sum())):

@@ -89,3 +89,25 @@ def test_shape_errors():
         dp.predict_depth(np.zeros((1, 2, 2, 3)), np.zeros((1, 2, 2, 3)), planes)
     with pytest.raises(ValueError, match="rank 4"):
         dp.predict_depth(np.zeros((2, 2, 3)), np.zeros((1, 2, 2, 1)), planes)
+
+
+def test_points_beyond_the_range_keep_their_measured_values():
+    """Issue 22, item 3 (the decision in prjax/depth.py): at a sparse point the read-out cannot reach the
+    output is the measured value; every other pixel, its neighbours included, keeps the read-out."""
+    planes = np.arange(1.0, 9.0, dtype=np.float32)[None]             # d_1 = 1, d_D = 8, step 1
+    lo, hi = (float(np.asarray(x)[0]) for x in dp.model_range(planes))
+    assert (lo, hi) == (0.5, 8.5)
+    sparse = np.zeros((1, 4, 5, 1), np.float32)
+    sparse[0, 1, 1] = 20.0                                             # far beyond
+    sparse[0, 2, 3] = 0.2                                              # nearer than d_1 / 2
+    sparse[0, 3, 0] = 8.4                                              # within half a step of d_D: reachable
+    sparse[0, 0, 4] = 5.0
+    depth = np.full((1, 4, 5, 1), 7.9, np.float32)
+    out = np.asarray(dp.keep_measured(depth, sparse, planes))[0, ..., 0]
+    expect = np.full((4, 5), 7.9, np.float32)
+    expect[1, 1], expect[2, 3] = 20.0, 0.2
+    np.testing.assert_array_equal(out, expect)
+    (rec,) = dp.beyond_range(sparse, planes)
+    assert rec == {"points": 2, "of": 4, "share": 0.5, "range_m": [0.5, 8.5], "planes_m": [1.0, 8.0]}
+    assert dp.describe_beyond_range(rec).startswith(
+        "2 of 4 sparse points (50.0 %) lie beyond the model's range 0.50-8.50 m (its depth planes span 1.00-8.00 m)")

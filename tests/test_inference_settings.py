@@ -89,3 +89,22 @@ def test_training_refuses_the_inference_settings():
     for fields in ({"model.prior_fill": "linear"}, {"model.inference_max_side": 256}):
         with pytest.raises(ConfigError, match="inference-time settings"):
             validate_config(config_with("pretrain_indoor", fields))
+
+
+@pytest.mark.parametrize("max_side", [0, 24], ids=["frame size", "working size"])
+def test_points_beyond_the_models_range_keep_their_measured_values(net, max_side):
+    """Issue 22, item 3: all points at 20 m (one distinct depth: the UR planes fall back to 0.1-10 m) came out
+    at <= 10.07 m. At the points the output is 20 m (also when the network runs at a working size), and
+    everywhere else the read-out, inside the range."""
+    from prjax import depth as depth_lib
+
+    mc, model, variables, rgb, _ = net
+    sparse = np.zeros((1, H, W, 1), np.float32)
+    sparse[0, 3::7, 2::9] = 20.0
+    got = model_lib.inference_fn(_with(mc, inference_max_side=max_side))(variables, rgb, sparse)
+    d, at = np.asarray(got["depth"])[0, ..., 0], sparse[0, ..., 0] > 0
+    _, hi = depth_lib.model_range(np.asarray(got["planes"]))
+    assert (d[at] == 20.0).all()
+    assert d[~at].max() <= float(np.asarray(hi)[0]) + 1e-4 < 11.0
+    (rec,) = depth_lib.beyond_range(sparse, np.asarray(got["planes"]))
+    assert rec["points"] == rec["of"] == int(at.sum()) and rec["share"] == 1.0

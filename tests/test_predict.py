@@ -414,3 +414,47 @@ def test_an_older_predictions_json_still_marks_its_files(tmp_path):
     with pytest.raises(predict.UsageError, match=r"already holds 1 file\(s\).*\(f1\.png\)"):
         predict.check_out_dir(frames, out)
     assert predict.check_out_dir(frames[:1], out) >= {"f0.png", "f0.npy", "predictions.json"}
+
+
+@pytest.mark.slow
+def test_sparse_points_beyond_the_models_range_are_reported_and_kept(tiny_workdir, tmp_path, capsys):
+    """Issue 22, item 3: points at 20 m (all equal, so the UR planes fall back to 0.1-10 m) were squashed to
+    <= 10.07 m without a word. Predict and evaluate warn with the share and the range, record the same figure
+    (predictions.json, metrics.json, the table's note), and the output keeps the measured 20 m at the points."""
+    from prjax.tools import evaluate as evaluate_cli
+
+    root = tmp_path / "in"
+    write_rgb(root / "image" / "f.png", np.full((40, 50, 3), 0.5, np.float32))
+    sp = np.zeros((40, 50), np.float32)
+    sp[::7, ::7] = 20.0
+    for d in ("sparse", "gt"):                                  # .npy metres: no unit heuristics involved
+        (root / d).mkdir()
+    np.save(root / "sparse" / "f.npy", sp)
+    np.save(root / "gt" / "f.npy", np.full((40, 50), 20.0, np.float32))
+    n = int((sp > 0).sum())
+    out = tmp_path / "o"
+    code, _, err = run_main(["--checkpoint", tiny_workdir, "--rgb", root / "image", "--sparse", root / "sparse",
+                             "--out", out, "--no_panels"], capsys)
+    assert code == 0, err
+    warn = [line for line in err.splitlines() if line.startswith("warning:")]
+    assert len(warn) == 1 and f"f: {n} of {n} sparse points (100.0 %) lie beyond the model's range 0.05-10.71 m" \
+        in warn[0], err
+    rec = json.loads((out / "predictions.json").read_text())["frames"][0]
+    assert rec["beyond_range"] == {"points": n, "of": n, "share": 1.0, "range_m": [0.05, 10.7071],
+                                   "planes_m": [0.1, 10.0]}
+    d = np.load(out / "f.npy")
+    assert (d[sp > 0] == 20.0).all() and d[sp == 0].max() <= 10.7072
+    code, stdout, err = call_main(evaluate_cli.main, ["--checkpoint", tiny_workdir, "--dataset", "folder",
+                                                      "--data_path", root, "--baselines", "", "--out", tmp_path / "e"],
+                                  capsys)
+    assert code == 0, err
+    assert f"in 1 of 1 frames {n} of {n} sparse points (100.0 %) lie beyond the model's range" in err, err
+    assert f"note: PR-Net (step 2): in 1 of 1 frames {n} of {n} sparse points" in stdout
+    res = json.loads((tmp_path / "e" / "metrics.json").read_text())["methods"]["prnet"]
+    assert res["sparse_beyond_range"]["points"] == n and res["per_image"][0]["sparse_beyond_range"] == n
+    # points in the range: nothing to say, and the figure is 0
+    np.save(root / "sparse" / "f.npy", np.where(sp > 0, np.linspace(1, 5, sp.size).reshape(sp.shape), 0))
+    code, _, err = run_main(["--checkpoint", tiny_workdir, "--rgb", root / "image", "--sparse", root / "sparse",
+                             "--out", out, "--no_panels"], capsys)
+    assert code == 0 and "beyond" not in err, err
+    assert json.loads((out / "predictions.json").read_text())["frames"][0]["beyond_range"]["points"] == 0
