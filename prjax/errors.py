@@ -12,6 +12,9 @@ Each subclass also derives from the built-in exception a library user would expe
 """
 from __future__ import annotations
 
+import signal
+import threading
+
 EXIT_USER_ERROR = 2
 
 
@@ -56,11 +59,40 @@ class NonFiniteLossError(PRJaxError, FloatingPointError):
 
 
 class Interrupted(PRJaxError):
-    """Training stopped by SIGINT / SIGTERM after a finished step, which was saved; exit status 128 + signal."""
+    """Stopped by SIGINT / SIGTERM after a finished unit of work (a training step, which was saved; a
+    predicted frame, which was recorded); exit status 128 + signal."""
 
     def __init__(self, message: str, exit_code: int = 130):
         super().__init__(message)
         self.exit_code = exit_code
+
+
+class StopSignals:
+    """While active: SIGINT (Ctrl-C) and SIGTERM (what schedulers send) only record the signal, so a loop
+    finishes its current unit of work (a training step, a predicted frame), writes what it must and raises
+    :class:`Interrupted` (training: ``prjax.train.Run.stop``; predict: ``prjax.predict.predict_frames``).
+    A second signal stops at once with ``KeyboardInterrupt``. Outside the main thread (signals cannot be
+    caught there) it does nothing."""
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self):
+        self.signum: int | None = None
+        self._previous: dict = {}
+
+    def _handle(self, signum, frame) -> None:
+        if self.signum is not None:
+            raise KeyboardInterrupt
+        self.signum = int(signum)
+
+    def __enter__(self) -> "StopSignals":
+        if threading.current_thread() is threading.main_thread():
+            self._previous = {s: signal.signal(s, self._handle) for s in self.SIGNALS}
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for s, h in self._previous.items():
+            signal.signal(s, h)
 
 
 class PRJaxWarning(UserWarning):

@@ -66,9 +66,11 @@ prints it and exits with status 2.
 """
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import pathlib
+import signal
 import sys
 import time
 
@@ -81,7 +83,7 @@ from prjax import viz
 from prjax.data import units
 from prjax.data.folder import DepthFiles, load_frame
 from prjax.data.io import IMAGE_EXTS
-from prjax.errors import DataError, OutputError, UsageError
+from prjax.errors import DataError, Interrupted, OutputError, StopSignals, UsageError
 from prjax.model import inference_fn
 from prjax.paths import absolute, write_text_atomic
 
@@ -302,87 +304,156 @@ def predict_frames(ck, frames, out_dir, *, depth_scale: float = 256.0, kitti_sub
         raise UsageError(f"several input frames share the output name(s) {dup[:3]}; rename them")
     earlier = check_out_dir(frames, out, kitti_submission=kitti_submission, panels=panels, overwrite=overwrite)
     samples, stats = load_user_frames(frames, depth_scale)
-    files = sorted(earlier | {f for fs in outputs for f in fs} | (set() if kitti_submission else {PREDICTIONS_FILE}))
-    head = {"checkpoint": str(ck.path), "step": ck.step, "depth_png_scale": 256.0, "min_confidence": min_confidence}
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-        if not kitti_submission:      # lists this run's files before the first is written (see check_out_dir)
-            _write_json(out / PREDICTIONS_FILE, {**head, "frames": [], "files": files})
-        fn = inference_fn(ck.config.model)
-        is_pr = ck.name == "prnet"
-        seen = _WARM.setdefault(id(fn), set())
-        records = []
-        for (rgb_path, sp_path, gt_path), s, st, name in zip(frames, samples, stats, names):
-            rgb = jax.numpy.asarray(s["rgb"][None])
-            sparse = jax.numpy.asarray(s["sparse"][None])
-            shape = tuple(s["rgb"].shape[:2])
-            first = shape not in seen
-            if first:
-                t0 = time.perf_counter()
-                jax.block_until_ready(fn(ck.variables, rgb, sparse))
-                say(f"compiled for {shape[1]}x{shape[0]} (WxH) in {time.perf_counter() - t0:.1f} s")
-                seen.add(shape)
-            t0 = time.perf_counter()
-            res = jax.block_until_ready(fn(ck.variables, rgb, sparse))
-            dt = time.perf_counter() - t0
-            depth = np.asarray(res["depth"][0, ..., 0], np.float32)
-            if not np.isfinite(depth).all():
-                raise DataError(f"the network produced non-finite depth for {rgb_path} (a broken checkpoint?)")
-            rec = {"name": name, "rgb": str(rgb_path), "sparse": str(sp_path), "height": shape[0], "width": shape[1],
-                   "seconds": dt, "sparse_points": int((s["sparse"] > 0).sum()),
-                   "sparse_nonfinite": st["sparse_nonfinite"],
-                   "depth_min": float(depth.min()), "depth_max": float(depth.max())}
-            if gt_path is not None:
-                rec["gt_nonfinite"] = st["gt_nonfinite"]
-            if is_pr:       # sparse points the model cannot reach keep their measured values (prjax.depth)
-                rec["beyond_range"] = depth_lib.beyond_range(s["sparse"][None], np.asarray(res["planes"]))[0]
-                if rec["beyond_range"]["points"]:
-                    print(f"warning: {name}: {depth_lib.describe_beyond_range(rec['beyond_range'])}",
-                          file=sys.stderr, flush=True)
-            if depth.max() > 65535 / 256.0:
-                say(f"warning: {name}: depth up to {depth.max():.1f} m is clipped to 255.996 m in the 16-bit PNG")
-            if (nonpos := int((depth <= 0).sum())):
-                rec["nonpositive_pixels"] = nonpos
-                say(f"warning: {name}: {nonpos} pixel(s) have predicted depth <= 0 (down to {depth.min():.2f} m: "
-                    "the network reads out below its nearest plane - is the input far outside its training range?); "
-                    "they are 0 (= invalid) in the 16-bit PNG")
-            png_depth = depth
-            if min_confidence is not None:
-                keep = np.asarray(res["confidence"][0, ..., 0]) >= min_confidence
-                png_depth = np.where(keep, depth, np.float32(0))
-                rec["kept_fraction"] = float(keep.mean())
-            viz.save_depth_png16(out / f"{name}.png", png_depth, text=PNG_MARK)
-            if not kitti_submission:
-                np.save(out / f"{name}.npy", depth)
-                gt = s["gt"][..., 0] if gt_path is not None else None
-                if gt is not None:
-                    rec.update(_errors(depth, gt))
-                    if "rmse" in rec:
-                        rec["baselines"] = {k: _errors(fill(s["sparse"])[..., 0], gt) for k, fill in bl.BASELINES.items()}
-                    if min_confidence is not None:
-                        rec.update({f"kept_{k}": v for k, v in _errors(depth, np.where(keep, gt, 0)).items()})
-                    rec["gt"] = str(gt_path)
-                if panels:
-                    panel = viz.prediction_panel(
-                        s["rgb"], s["sparse"], depth,
-                        plane_index=np.asarray(res["plane_index"][0]) if is_pr else None,
-                        confidence=np.asarray(res["confidence"][0]) if is_pr else None,
-                        gt=gt, num_planes=int(ck.config.model.num_planes) if is_pr else None)
-                    viz.save_png(out / f"{name}_panel.png", panel, text=PNG_MARK)
-            records.append(rec)
-            msg = f"{name}: {shape[1]}x{shape[0]}, {rec['sparse_points']} sparse points, {dt * 1e3:.0f} ms"
-            if "kept_fraction" in rec:
-                msg += f", {100 * rec['kept_fraction']:.1f} % of the pixels kept (confidence >= {min_confidence:g})"
-            if "rmse" in rec:
-                msg += (f", RMSE {rec['rmse']:.3f} m, MAE {rec['mae']:.3f} m (linear interpolation: RMSE "
-                        f"{rec['baselines']['linear']['rmse']:.3f} m)")
-            say(msg)
+    head = {"checkpoint": str(ck.path), "step": ck.step, "depth_png_scale": 256.0, "min_confidence": min_confidence,
+            "depth_scale": float(depth_scale)}
+    done = {} if kitti_submission else _finished_earlier(out, head, frames, names, outputs, say)
+    records = [done[n] for n in names if n in done]
+    written = set(earlier) | {f for fs, n in zip(outputs, names) if n in done for f in fs}   # prjax's files in out
+    if not kitti_submission:
+        written.add(PREDICTIONS_FILE)
+
+    def record(pending=(), complete=False):
+        """predictions.json: the finished frames and the files written (+ ``pending``: those about to be)."""
         if not kitti_submission:
-            _write_json(out / PREDICTIONS_FILE, {**head, "frames": records, "files": files})
+            _write_json(out / PREDICTIONS_FILE, {**head, "complete": complete, "frames": records,
+                                                 "files": sorted(written | set(pending))})
+
+    fn = inference_fn(ck.config.model)
+    is_pr = ck.name == "prnet"
+    seen = _WARM.setdefault(id(fn), set())
+    todo = [i for i, n in enumerate(names) if n not in done]
+    stopped = None
+    try:
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+            with StopSignals() as stop:        # SIGINT / SIGTERM: finish the frame, record, stop
+                for i in todo:
+                    if stop.signum is not None:
+                        stopped = stop.signum
+                        break
+                    # this frame's files are listed before the first is written (a SIGKILL leaves them
+                    # listed: see check_out_dir); its record once all are written
+                    record(pending=outputs[i])
+                    records.append(_predict_frame(ck, fn, seen, frames[i], samples[i], stats[i], names[i], out,
+                                                  written.add, is_pr=is_pr, kitti_submission=kitti_submission,
+                                                  panels=panels, min_confidence=min_confidence, say=say))
+            records.sort(key=lambda r: names.index(r["name"]))
+            record(complete=stopped is None)
+        except BaseException:      # a second signal, a failed write: predictions.json says what was written
+            with contextlib.suppress(OSError):
+                record()
+            raise
     except OSError as e:
         raise OutputError(f"cannot write the predictions in {out}: {e}") from e
-    say(f"wrote {len(records)} frame(s) to {out}")
+    if stopped is not None:
+        where = (f"{PREDICTIONS_FILE} in {out} lists the {len(records)} frame(s) written; run the same command to "
+                 f"continue with the other {len(names) - len(records)}") if not kitti_submission else (
+                 f"their PNGs are in {out}; the same command predicts all frames again")
+        raise Interrupted(f"{signal.Signals(stopped).name} after {len(records)} of {len(names)} frames: {where}",
+                          exit_code=128 + int(stopped))
+    say(f"wrote {len(records) - len(done)} frame(s) to {out}")
     return records
+
+
+def _finished_earlier(out: pathlib.Path, head: dict, frames, names, outputs, say) -> dict:
+    """Records of the frames an interrupted earlier run with the same settings finished (their files all
+    present), by name; {} when there was none, or it finished (then every frame is predicted again)."""
+    try:
+        rec = json.loads((out / PREDICTIONS_FILE).read_text())
+    except (OSError, UnicodeDecodeError, ValueError):
+        return {}
+    if not isinstance(rec, dict) or rec.get("complete", True) is not False or not isinstance(rec.get("frames"), list):
+        return {}
+    differ = [k for k in head if rec.get(k) != head[k]]
+    if differ:
+        say(f"{PREDICTIONS_FILE} in {out} is from an interrupted run with another {', '.join(differ)}: "
+            f"predicting all {len(names)} frame(s) again")
+        return {}
+    present = set(os.listdir(out))
+    by_name = {r.get("name"): r for r in rec["frames"] if isinstance(r, dict)}
+    done = {}
+    for (r, s_path, g), name, files in zip(frames, names, outputs):
+        old = by_name.get(name)
+        if (old and old.get("rgb") == str(r) and old.get("sparse") == str(s_path) and old.get("gt") == (
+                None if g is None else str(g)) and set(files) <= present):
+            done[name] = old
+    if done:
+        say(f"continuing the interrupted run in {out}: {len(done)} of {len(names)} frame(s) are done, predicting "
+            f"the other {len(names) - len(done)}")
+    return done
+
+
+def _predict_frame(ck, fn, seen, frame, s, st, name, out, begin, *, is_pr, kitti_submission, panels,
+                   min_confidence, say) -> dict:
+    """Predict one frame, write its files (``begin(file name)`` before each) and return its record."""
+    rgb_path, sp_path, gt_path = frame
+    rgb = jax.numpy.asarray(s["rgb"][None])
+    sparse = jax.numpy.asarray(s["sparse"][None])
+    shape = tuple(s["rgb"].shape[:2])
+    first = shape not in seen
+    if first:
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn(ck.variables, rgb, sparse))
+        say(f"compiled for {shape[1]}x{shape[0]} (WxH) in {time.perf_counter() - t0:.1f} s")
+        seen.add(shape)
+    t0 = time.perf_counter()
+    res = jax.block_until_ready(fn(ck.variables, rgb, sparse))
+    dt = time.perf_counter() - t0
+    depth = np.asarray(res["depth"][0, ..., 0], np.float32)
+    if not np.isfinite(depth).all():
+        raise DataError(f"the network produced non-finite depth for {rgb_path} (a broken checkpoint?)")
+    rec = {"name": name, "rgb": str(rgb_path), "sparse": str(sp_path), "height": shape[0], "width": shape[1],
+           "seconds": dt, "sparse_points": int((s["sparse"] > 0).sum()),
+           "sparse_nonfinite": st["sparse_nonfinite"],
+           "depth_min": float(depth.min()), "depth_max": float(depth.max())}
+    if gt_path is not None:
+        rec["gt_nonfinite"] = st["gt_nonfinite"]
+    if is_pr:       # sparse points the model cannot reach keep their measured values (prjax.depth)
+        rec["beyond_range"] = depth_lib.beyond_range(s["sparse"][None], np.asarray(res["planes"]))[0]
+        if rec["beyond_range"]["points"]:
+            print(f"warning: {name}: {depth_lib.describe_beyond_range(rec['beyond_range'])}",
+                  file=sys.stderr, flush=True)
+    if depth.max() > 65535 / 256.0:
+        say(f"warning: {name}: depth up to {depth.max():.1f} m is clipped to 255.996 m in the 16-bit PNG")
+    if (nonpos := int((depth <= 0).sum())):
+        rec["nonpositive_pixels"] = nonpos
+        say(f"warning: {name}: {nonpos} pixel(s) have predicted depth <= 0 (down to {depth.min():.2f} m: "
+            "the network reads out below its nearest plane - is the input far outside its training range?); "
+            "they are 0 (= invalid) in the 16-bit PNG")
+    png_depth = depth
+    if min_confidence is not None:
+        keep = np.asarray(res["confidence"][0, ..., 0]) >= min_confidence
+        png_depth = np.where(keep, depth, np.float32(0))
+        rec["kept_fraction"] = float(keep.mean())
+    begin(f"{name}.png")
+    viz.save_depth_png16(out / f"{name}.png", png_depth, text=PNG_MARK)
+    if not kitti_submission:
+        begin(f"{name}.npy")
+        np.save(out / f"{name}.npy", depth)
+        gt = s["gt"][..., 0] if gt_path is not None else None
+        if gt is not None:
+            rec.update(_errors(depth, gt))
+            if "rmse" in rec:
+                rec["baselines"] = {k: _errors(fill(s["sparse"])[..., 0], gt) for k, fill in bl.BASELINES.items()}
+            if min_confidence is not None:
+                rec.update({f"kept_{k}": v for k, v in _errors(depth, np.where(keep, gt, 0)).items()})
+            rec["gt"] = str(gt_path)
+        if panels:
+            panel = viz.prediction_panel(
+                s["rgb"], s["sparse"], depth,
+                plane_index=np.asarray(res["plane_index"][0]) if is_pr else None,
+                confidence=np.asarray(res["confidence"][0]) if is_pr else None,
+                gt=gt, num_planes=int(ck.config.model.num_planes) if is_pr else None)
+            begin(f"{name}_panel.png")
+            viz.save_png(out / f"{name}_panel.png", panel, text=PNG_MARK)
+    msg = f"{name}: {shape[1]}x{shape[0]}, {rec['sparse_points']} sparse points, {dt * 1e3:.0f} ms"
+    if "kept_fraction" in rec:
+        msg += f", {100 * rec['kept_fraction']:.1f} % of the pixels kept (confidence >= {min_confidence:g})"
+    if "rmse" in rec:
+        msg += (f", RMSE {rec['rmse']:.3f} m, MAE {rec['mae']:.3f} m (linear interpolation: RMSE "
+                f"{rec['baselines']['linear']['rmse']:.3f} m)")
+    say(msg)
+    return rec
 
 
 def _errors(depth: np.ndarray, gt: np.ndarray) -> dict:

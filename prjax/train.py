@@ -51,7 +51,6 @@ import math
 import os
 import signal
 import sys
-import threading
 import time
 from typing import Any
 
@@ -72,7 +71,7 @@ from prjax import model as model_lib
 from prjax import pr, viz
 from prjax.config import config_to_dict, validate_config
 from prjax.data import pipeline
-from prjax.errors import ConfigError, DataError, Interrupted, NonFiniteLossError, OutputError
+from prjax.errors import ConfigError, DataError, Interrupted, NonFiniteLossError, OutputError, StopSignals
 from prjax.paths import absolute
 
 log = logging.getLogger("prjax.train")
@@ -601,31 +600,7 @@ def train_and_evaluate(config: ml_collections.ConfigDict, workdir) -> dict:
     return run.summary()
 
 
-class _StopSignals:
-    """While active: SIGINT (Ctrl-C) and SIGTERM (what schedulers send) only record the signal, so the
-    loop finishes the current step, saves it and stops (:meth:`Run.stop`). A second signal stops at
-    once with ``KeyboardInterrupt`` and saves nothing (the last checkpoint stays). Outside the main
-    thread (signals cannot be caught there) it does nothing."""
-
-    SIGNALS = (signal.SIGINT, signal.SIGTERM)
-
-    def __init__(self):
-        self.signum: int | None = None
-        self._previous: dict = {}
-
-    def _handle(self, signum, frame) -> None:
-        if self.signum is not None:
-            raise KeyboardInterrupt
-        self.signum = int(signum)
-
-    def __enter__(self) -> "_StopSignals":
-        if threading.current_thread() is threading.main_thread():
-            self._previous = {s: signal.signal(s, self._handle) for s in self.SIGNALS}
-        return self
-
-    def __exit__(self, *exc) -> None:
-        for s, h in self._previous.items():
-            signal.signal(s, h)
+_StopSignals = StopSignals          # finish the step, save, raise Interrupted (prjax.errors.StopSignals)
 
 
 @dataclasses.dataclass

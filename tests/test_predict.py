@@ -8,6 +8,7 @@ forward pass compiles once for this file. The checkpoint is the session's tiny r
 """
 import json
 import pathlib
+import shutil
 import subprocess
 import sys
 
@@ -458,3 +459,75 @@ def test_sparse_points_beyond_the_models_range_are_reported_and_kept(tiny_workdi
                              "--out", out, "--no_panels"], capsys)
     assert code == 0 and "beyond" not in err, err
     assert json.loads((out / "predictions.json").read_text())["frames"][0]["beyond_range"]["points"] == 0
+
+
+@pytest.mark.slow
+def test_an_interrupted_predict_keeps_its_records_and_continues(tiny_workdir, tmp_path, capsys, monkeypatch):
+    """Issue 22, item 5: SIGTERM / SIGINT after frame k of n left predictions.json with "frames": [] and every
+    planned file. The frame being predicted is finished, predictions.json lists exactly the frames and files
+    written, the same command continues with the missing frames, and a second signal (stop at once) leaves
+    the files begun listed but not their frame."""
+    import os
+    import signal as sig
+
+    root = tmp_path / "in"
+    for i in range(4):
+        write_rgb(root / "rgb" / f"f{i}.png", np.full((40, 50, 3), 0.2 * i, np.float32))
+        sp = np.zeros((40, 50), np.float32)
+        sp[i::7, ::6] = 1.0 + i
+        write_png16(root / "sparse" / f"f{i}.png", sp)
+    out = tmp_path / "o"
+    argv = ["--checkpoint", tiny_workdir, "--rgb", root / "rgb", "--sparse", root / "sparse", "--out", out]
+    real = predict._predict_frame
+    calls = []
+
+    def signal_during(k, signum=None, raise_=None):
+        def wrapped(*a, **k2):
+            calls.append(a[6])
+            if len(calls) == k and signum is not None:
+                os.kill(os.getpid(), signum)             # recorded; the frame is finished first
+            rec = real(*a, **k2)
+            if len(calls) == k and raise_ is not None:
+                raise raise_
+            return rec
+        monkeypatch.setattr(predict, "_predict_frame", wrapped)
+
+    def listing():
+        return json.loads((out / "predictions.json").read_text())
+
+    for signum in (sig.SIGTERM, sig.SIGINT):
+        calls.clear()
+        signal_during(2, signum)
+        code, _, err = run_main(argv, capsys)
+        lines = err.strip().splitlines()
+        assert code == 128 + signum and len(lines) == 1, err
+        assert lines[0] == (f"error: {sig.Signals(signum).name} after 2 of 4 frames: predictions.json in {out} lists "
+                            "the 2 frame(s) written; run the same command to continue with the other 2"), err
+        rec = listing()
+        files = ["f0.npy", "f0.png", "f0_panel.png", "f1.npy", "f1.png", "f1_panel.png", "predictions.json"]
+        assert [f["name"] for f in rec["frames"]] == ["f0", "f1"] and rec["complete"] is False
+        assert rec["files"] == files and sorted(os.listdir(out)) == files
+        # the same command continues with the two missing frames
+        calls.clear()
+        monkeypatch.setattr(predict, "_predict_frame", real)
+        signal_during(0)
+        code, stdout, err = run_main(argv, capsys)
+        assert code == 0, err
+        assert calls == ["f2", "f3"] and "2 of 4 frame(s) are done, predicting the other 2" in stdout
+        rec = listing()
+        assert [f["name"] for f in rec["frames"]] == ["f0", "f1", "f2", "f3"] and rec["complete"] is True
+        assert len(rec["files"]) == 13 and sorted(os.listdir(out)) == rec["files"]
+        shutil.rmtree(out)
+    # a second signal stops inside a frame (KeyboardInterrupt): the files begun are listed, the frame is not
+    calls.clear()
+    signal_during(2, raise_=KeyboardInterrupt())
+    code, _, err = run_main(argv, capsys)
+    assert code == 130 and err == "interrupted\n", err
+    rec = listing()
+    assert [f["name"] for f in rec["frames"]] == ["f0"] and {"f1.png", "f1.npy"} <= set(rec["files"])
+    # a finished run is predicted again in full (as before)
+    calls.clear()
+    signal_during(0)
+    assert run_main(argv, capsys)[0] == 0 and calls == ["f1", "f2", "f3"]
+    calls.clear()
+    assert run_main(argv, capsys)[0] == 0 and calls == ["f0", "f1", "f2", "f3"]
