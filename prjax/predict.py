@@ -54,10 +54,20 @@ The output folder (:func:`check_out_dir`, before the network is loaded): ``--out
 any input file (rgb, sparse, gt; a link to one counts): refused, whatever the options. A file
 there that predict would replace but did not write is refused too, unless ``--overwrite``.
 Predict knows its own files by two marks: ``predictions.json`` lists (``"files"``) everything
-it wrote in the folder (written before the first output, carried over from earlier runs), and
+it wrote in the folder (each frame's files before they are written, carried over from earlier runs), and
 every PNG it writes carries the tEXt chunk ``Software: prjax predict`` (ignored by image
 readers; the KITTI layout has no predictions.json). Re-running into an earlier output folder
 needs no ``--overwrite``.
+
+Interruptions: SIGINT / SIGTERM (:class:`~prjax.errors.StopSignals`) finish the frame being predicted,
+then ``predictions.json`` lists exactly the frames and files written (``"complete": false``) and the
+run stops with one line and exit status 128 + signal (:class:`~prjax.errors.Interrupted`). A second
+signal stops at once: ``predictions.json`` then lists the frames finished and every file begun. It is
+rewritten before each frame, listing that frame's files too, so even after ``kill -9`` a rerun replaces
+them without ``--overwrite``. The same command on an interrupted run's folder (same checkpoint and step,
+``--depth_scale`` and ``--min_confidence``) continues: frames recorded with the same input files and
+whose outputs are all there are kept, the others predicted. A finished run's folder is predicted again
+in full.
 
 Bad input (missing file, RGB and sparse of different sizes, an all-zero sparse map, a wrong
 depth scale, an output folder that holds inputs, a checkpoint that does not fit its config)
