@@ -195,6 +195,10 @@ def test_config_that_does_not_match_the_checkpoint(tiny_workdir, tmp_path, capsy
     saved = json.loads((tiny_workdir / "config.json").read_text())
     saved["model"]["num_planes"] = 16
     (wd / "config.json").write_text(json.dumps(saved))
+    code, _, err = run_main(["--checkpoint", str(wd)], capsys)     # the settings saved in the checkpoint say 8
+    assert code == 2 and "model.num_planes=8 in the checkpoint, 16 in" in err
+    for step_dir in (wd / "checkpoints").iterdir():                 # a checkpoint saved without them: the shapes
+        shutil.rmtree(step_dir / "data", ignore_errors=True)
     code, _, err = run_main(["--checkpoint", str(wd)], capsys)
     assert code == 2 and "does not fit the network" in err and "num_planes=16" in err
     # a config override of a field that does not exist
