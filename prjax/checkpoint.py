@@ -6,13 +6,20 @@ Everything about the files of a run lives here (docs/design.md). Layout of a wor
     workdir/config_changes.jsonl the fields a resumed run changed, with the step it resumed from
     workdir/checkpoints/<step>/  the last ``keep`` checkpoints (periodic + epoch end)
     workdir/best/<step>/         the one checkpoint with the lowest validation RMSE
+    workdir/train.lock           held by the running training (:class:`WorkdirLock`; names its process)
 
 Each checkpoint holds two items:
 
 * ``state`` -- ``flax.serialization.to_state_dict(TrainState)``: step, params,
   opt_state, batch_stats, rng, as host numpy arrays (one replica);
 * ``data``  -- JSON: the training ``BatchIterator.state()`` (so a resumed run
-  sees the same batches), the epoch, and the best validation RMSE so far.
+  sees the same batches), the epoch, the best validation RMSE so far, and
+  ``model``: the run's ``config.model`` (:func:`model_settings`). The settings
+  that do not show in the array shapes (plane setup, depth range, guided-filter
+  radius and eps, ...) thus travel with every checkpoint, also one copied away
+  from its ``config.json``; :func:`load_checkpoint` refuses a config that
+  disagrees with them. Slim inference checkpoints carry the same ``data`` item
+  (``model`` only); checkpoints saved before it existed load unchecked.
   In a multi-process run orbax writes it from process 0; the state
   ``{"epoch", "position"}`` is the same on every process (all shards have
   the same number of batches per epoch), so each process restores it into
@@ -37,13 +44,17 @@ the Flax module and its variables, checked against the network the config descri
 from __future__ import annotations
 
 import dataclasses
+import errno
 import hashlib
 import json
 import logging
 import math
 import os
 import pathlib
+import re
+import socket
 import sys
+import time
 import warnings
 from typing import Any, Sequence
 
@@ -55,7 +66,7 @@ from jax.experimental import multihost_utils
 from prjax import model as model_lib
 from prjax.config import apply_overrides, config_from_dict, config_to_dict, flatten_dict, load_config_file
 from prjax.errors import (CheckpointError, CheckpointSaveError, ConfigError, IncompatibleCheckpointError, OutputError,
-                          PRJaxWarning)
+                          PRJaxWarning, WorkdirBusyError)
 from prjax.paths import absolute, write_text_atomic
 
 log = logging.getLogger("prjax.checkpoint")
@@ -101,6 +112,82 @@ def _quiet_failed_reads() -> None:
     (hundreds while a resume skips checkpoints). Those reports are noise; drop only them."""
     if not getattr(sys.unraisablehook, "prjax_closed_loop_filter", False):
         sys.unraisablehook = _closed_loop_filter(sys.unraisablehook)
+
+
+# ============================================================================ one training per work directory
+LOCK_FILE = "train.lock"
+
+
+class WorkdirLock:
+    """An exclusive lock on a work directory, held by the training that writes it (process 0 of a run).
+
+    ``fcntl.flock`` on ``workdir/train.lock``: the kernel releases it when the holder exits in any way
+    (``kill -9`` included), so a lock left behind by a dead process never blocks a later run. The holder
+    writes its pid, host, start time and command line into the file; a second training is refused with a
+    :class:`~prjax.errors.WorkdirBusyError` naming them. On a filesystem without locks (or without
+    ``fcntl``) the run goes on unlocked, with a warning.
+    """
+
+    def __init__(self, workdir):
+        self.path = absolute(workdir) / LOCK_FILE
+        self._fd: int | None = None
+
+    def holder(self) -> str:
+        """The holder as written in the lock file ('another process' when unreadable)."""
+        try:
+            h = json.loads(self.path.read_text())
+            return f"pid {h['pid']} on {h['host']}, started {h['started']}: {h['command']}"
+        except (OSError, ValueError, KeyError, TypeError):
+            return "another process"
+
+    def acquire(self) -> "WorkdirLock":
+        try:
+            import fcntl  # noqa: PLC0415 -- POSIX only
+        except ImportError:
+            _warn_unlocked(self.path, "no fcntl on this platform")
+            return self
+        try:
+            fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+        except OSError as e:
+            raise OutputError(f"cannot create the lock file {self.path} in the work directory: {e}") from e
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as e:
+            os.close(fd)
+            if e.errno in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
+                raise WorkdirBusyError(
+                    f"the work directory {self.path.parent} is in use by another training ({self.holder()}); "
+                    "wait for it to finish or stop it, or use another --workdir") from None
+            _warn_unlocked(self.path, str(e))
+            return self
+        self._fd = fd
+        info = {"pid": os.getpid(), "host": socket.gethostname(),
+                "started": time.strftime("%Y-%m-%d %H:%M:%S"), "command": " ".join(sys.argv)[:300]}
+        try:
+            os.ftruncate(fd, 0)
+            os.write(fd, (json.dumps(info) + "\n").encode())
+        except OSError as e:
+            log.debug("cannot write the holder into %s: %s", self.path, e)
+        return self
+
+    def release(self) -> None:
+        if self._fd is None:
+            return
+        import fcntl  # noqa: PLC0415
+
+        fd, self._fd = self._fd, None
+        try:
+            os.ftruncate(fd, 0)            # no stale holder text once the run is over
+            fcntl.flock(fd, fcntl.LOCK_UN)
+        except OSError as e:
+            log.debug("releasing %s: %s", self.path, e)
+        finally:
+            os.close(fd)
+
+
+def _warn_unlocked(path, why: str) -> None:
+    warnings.warn(f"cannot lock {path} ({why}): a second training in this work directory would not be refused",
+                  PRJaxWarning, stacklevel=3)
 
 
 # ============================================================================ checks
@@ -200,7 +287,7 @@ def _cause(e: BaseException) -> str:
         chain.append(e)
         e = e.__cause__ or e.__context__
     pick = next((x for x in reversed(chain) if isinstance(x, OSError)), chain[-1])
-    return f"{type(pick).__name__}: {str(pick)[:400]}"
+    return f"{type(pick).__name__}: {' '.join(str(pick).split())}"     # in full, on one line
 
 
 def finished_steps(folder) -> list[int]:
@@ -240,7 +327,8 @@ class Checkpoints:
         self.primary = primary
         self._filter = _OrbaxErrorFilter()
         logging.getLogger("absl").addFilter(self._filter)
-        self._pending: list[int] = []     # steps whose asynchronous save may still fail
+        self._pending: list[tuple[str, int]] = []    # (folder, step) of saves that may still fail
+        _quiet_failed_reads()            # a failed write leaves tensorstore reports, as a failed read does
         try:
             self.latest = _manager(self.workdir / "checkpoints", max_to_keep=max(1, int(keep)), best=False)
             self.best = _manager(self.workdir / "best", max_to_keep=1, best=True)
@@ -253,10 +341,18 @@ class Checkpoints:
         good = finished_steps(self.workdir / "checkpoints")
         last = f"step {good[-1]} in {self.workdir / 'checkpoints'}" if good else "none"
         cause = _cause(e)
-        if self._filter.first and self._filter.first not in cause:
-            cause += f" (orbax: {self._filter.first[:300]})"
+        first = self._filter.first
+        if first:           # orbax's thread report, without its "[process=0][thread=...] ... raised an exception: "
+            first = re.sub(r"^(\[[^\]]*\])+\s*[^:]*raised an exception:\s*", "", first)
+            if first not in cause and cause.split(": ", 1)[-1] not in first:
+                cause += f" (orbax: {first})"
         return CheckpointSaveError(f"cannot {what} in the work directory {self.workdir}: {cause}. The run stopped; "
                                    f"the last good checkpoint is {last}.")
+
+    def _unfinished(self) -> list[int]:
+        """The steps asked to be saved that are not complete on disk (the ones a failure really lost)."""
+        done = {folder: set(finished_steps(self.workdir / folder)) for folder in STEP_FOLDERS}
+        return sorted({step for folder, step in self._pending if step not in done[folder]})
 
     def _guard(self, what: str, fn, *args, **kwargs):
         try:
@@ -264,7 +360,7 @@ class Checkpoints:
         except CheckpointSaveError:
             raise
         except Exception as e:  # noqa: BLE001 -- orbax raises many kinds; all mean "this save failed"
-            steps = ", ".join(map(str, self._pending)) or "?"
+            steps = ", ".join(map(str, self._unfinished())) or "?"
             raise self._error(e, f"{what} (step(s) {steps})") from e
 
     # ------------------------------------------------------------------ save
@@ -272,7 +368,7 @@ class Checkpoints:
         """Asynchronously save ``state_dict`` (host numpy) and the JSON ``data`` at ``step``."""
         if step in self.latest.all_steps():
             return
-        self._pending.append(int(step))
+        self._pending.append(("checkpoints", int(step)))
         self._guard("save a checkpoint", self.latest.save, int(step), args=ocp.args.Composite(
             state=ocp.args.StandardSave(with_checksum(_host_copy(state_dict))),
             data=ocp.args.JsonSave(with_checksum(dict(data), json_item=True))))
@@ -290,7 +386,7 @@ class Checkpoints:
         """Save to ``best/`` if ``rmse`` beats the best so far; returns whether it did."""
         if not math.isfinite(rmse) or rmse >= self.best_rmse() or step in self.best.all_steps():
             return False
-        self._pending.append(int(step))
+        self._pending.append(("best", int(step)))
         self._guard("save the best checkpoint", self.best.save, int(step), args=ocp.args.Composite(
             state=ocp.args.StandardSave(with_checksum(_host_copy(state_dict))),
             data=ocp.args.JsonSave(with_checksum(dict(data), json_item=True))),
@@ -530,6 +626,30 @@ def _shipped(path) -> pathlib.Path | None:
     return cand if cand is not None and cand.exists() else None
 
 
+MODEL_KEY = "model"       # the data item's copy of config.model
+
+
+def model_settings(config) -> dict:
+    """``config.model`` as saved in every checkpoint's data item (:data:`MODEL_KEY`)."""
+    return config_to_dict(config)["model"]
+
+
+def saved_model_settings(step_dir) -> dict | None:
+    """The ``config.model`` a checkpoint was saved with (its data item), or None for checkpoints without it."""
+    d = pathlib.Path(step_dir) / "data"
+    if not d.is_dir():
+        return None
+    _quiet_failed_reads()
+    try:
+        data = ocp.Checkpointer(ocp.JsonCheckpointHandler()).restore(d)
+    except Exception as e:  # noqa: BLE001 -- orbax raises many kinds; all mean "unreadable"
+        raise CheckpointError(f"cannot read the data item of checkpoint {step_dir}: {type(e).__name__}: {e}") from e
+    if not isinstance(data, dict):
+        raise CheckpointError(f"checkpoint {step_dir}: its data item is not a JSON object")
+    model = verify_checksum(data, f"checkpoint {step_dir}", json_item=True).get(MODEL_KEY)
+    return model if isinstance(model, dict) else None
+
+
 def save_inference_checkpoint(ck: "Checkpoint", out) -> pathlib.Path:
     """Write the network of ``ck`` as a slim work directory ``out`` (``config.json`` and
     ``checkpoints/<step>/`` holding only ``params``, ``batch_stats`` and ``step``: no optimiser state,
@@ -545,6 +665,8 @@ def save_inference_checkpoint(ck: "Checkpoint", out) -> pathlib.Path:
     try:
         with ocp.StandardCheckpointer() as c:
             c.save(step_dir / "state", with_checksum(tree))
+        ocp.Checkpointer(ocp.JsonCheckpointHandler()).save(
+            step_dir / "data", with_checksum({MODEL_KEY: model_settings(ck.config)}, json_item=True))
     except Exception as e:  # noqa: BLE001 -- orbax raises many kinds
         raise OutputError(f"cannot write the checkpoint {step_dir}: {_cause(e)}") from e
     return out
@@ -575,7 +697,8 @@ def load_checkpoint(path, config=None, which: str = "best") -> Checkpoint:
     Args:
       path: a training work directory, its ``checkpoints/`` or ``best/`` folder, or a step dir.
       config: an explicit config (ConfigDict) or None for the ``config.json`` saved by training.
-        When both exist their model settings must agree (``model.dtype`` may differ).
+        When both exist their model settings must agree (``model.dtype`` may differ), and so must the
+        settings saved in the checkpoint itself (:func:`saved_model_settings`), with or without config.json.
       which: "best" (lowest validation RMSE, the default) or "latest" for a work directory.
 
     Raises:
@@ -594,6 +717,14 @@ def load_checkpoint(path, config=None, which: str = "best") -> Checkpoint:
             raise CheckpointError(f"--config does not match the config checkpoint {step_dir} was trained with "
                                   f"({workdir / CONFIG_FILE}): {lines}. Omit --config to use the saved one.")
     cfg = config if config is not None else config_from_dict(saved)
+    trained = saved_model_settings(step_dir)
+    if trained is not None:
+        diffs = model_differences({"model": trained}, {"model": model_settings(cfg)})
+        if diffs:
+            source = "--config" if config is not None else str(workdir / CONFIG_FILE)
+            lines = "; ".join(f"{k}={a!r} in the checkpoint, {b!r} in {source}" for k, (a, b) in diffs.items())
+            raise CheckpointError(f"checkpoint {step_dir} was trained with other model settings than its config "
+                                  f"describes: {lines}. Use the config it was trained with.")
     try:
         model = model_lib.build_model(cfg.model)
     except ValueError as e:

@@ -7,7 +7,9 @@
 What is exported: ``f(weights, rgb, sparse) -> {"depth", "plane_index", "confidence", "planes"}``
 (regression networks: ``{"depth"}``), the eval-mode forward pass of
 :func:`prjax.model.forward`, with the planes computed inside from the sparse input
-(``pr.make_planes``, the config's setup and depth range).
+(``pr.make_planes``, the config's setup and depth range), and the read-out of
+:func:`prjax.model.inference_outputs` (as predict: the measured value at a sparse point beyond
+the model's range, :mod:`prjax.depth`).
 
 * Shapes: ``rgb`` float32 ``(b, H, W, 3)`` in [0, 1], ``sparse`` float32 ``(b, H, W, 1)`` in
   metres (0 = none). The batch ``b`` is symbolic (``jax.export.symbolic_shape``): any batch
@@ -37,6 +39,9 @@ Loading needs only jax, numpy and the standard library::
     out = exp.call(weights, rgb, sparse)        # dict: depth (b, H, W, 1), ...
 
 :func:`load_exported` does exactly that. The command line is :mod:`prjax.tools.export`.
+
+``--out`` (:func:`check_out_file`, checked before the network is loaded): an earlier prjax export there
+is replaced; any other file only with ``--overwrite``; a folder, or a path under a regular file, is refused.
 """
 from __future__ import annotations
 
@@ -54,13 +59,13 @@ import numpy as np
 
 from prjax.config import config_to_dict
 from prjax.errors import OutputError, UsageError
-from prjax.model import INFERENCE_KEYS, forward
+from prjax.model import INFERENCE_KEYS, forward, inference_outputs
 from prjax.paths import absolute
 
 FORMAT = "prjax-jaxexport"
 VERSION = 1
 
-__all__ = ["ExportedModel", "export_checkpoint", "load_exported", "save_exported"]
+__all__ = ["ExportedModel", "check_out_file", "export_checkpoint", "is_export", "load_exported", "save_exported"]
 
 
 def export_checkpoint(ck, height: int, width: int, platforms: Sequence[str] | None = None):
@@ -79,7 +84,7 @@ def export_checkpoint(ck, height: int, width: int, platforms: Sequence[str] | No
 
     def infer(weights, rgb, sparse):
         out = forward(model, mc, jax.tree.unflatten(treedef, weights), rgb, sparse)
-        return {k: out[k] for k in INFERENCE_KEYS if k in out}
+        return inference_outputs(out, sparse, INFERENCE_KEYS)
 
     (b,) = jax.export.symbolic_shape("b")
     specs = ([jax.ShapeDtypeStruct(np.shape(x), jnp.asarray(x).dtype) for x in leaves],
@@ -122,10 +127,39 @@ def _out_names(exp) -> list[str]:
     return names
 
 
-def save_exported(path, exp, weights, meta) -> pathlib.Path:
+def is_export(path) -> bool:
+    """Whether ``path`` is a file this module wrote (a zip whose ``metadata.json`` names :data:`FORMAT`)."""
+    try:
+        with zipfile.ZipFile(path) as z:
+            return json.loads(z.read("metadata.json")).get("format") == FORMAT
+    except Exception:  # noqa: BLE001 -- not a zip, no metadata, not JSON, unreadable: not an export
+        return False
+
+
+def check_out_file(path, overwrite: bool = False) -> pathlib.Path:
+    """``--out`` as an absolute path the export may be written to, else a :class:`UsageError`: a folder, a
+    path under a regular file, or an existing file that is not an earlier prjax export (replaced only with
+    ``overwrite``; the rule of predict's output folder: prjax replaces its own files, nobody else's)."""
+    p = absolute(path)
+    for parent in p.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise UsageError(f"--out {p}: {parent} is a file, not a directory")
+            break
+    if p.is_dir():
+        raise UsageError(f"--out {p} is a folder: give the export's file name, e.g. {p / 'model.jaxexport'}")
+    if p.exists() and not overwrite and not is_export(p):
+        raise UsageError(f"--out {p} exists and is not a prjax export: pass --overwrite to replace it, or "
+                         "choose another name")
+    return p
+
+
+def save_exported(path, exp, weights, meta, overwrite: bool = False) -> pathlib.Path:
     """Write the zip archive described in the module docstring (as ``<path>.tmp``, renamed to ``path``
     when complete; removed on any failure, so a failed export leaves no partial file, and an
-    earlier file at ``path`` stays as it was)."""
+    earlier file at ``path`` stays as it was). ``path`` is checked by :func:`check_out_file` first: an
+    existing file that is not a prjax export is replaced only with ``overwrite``."""
+    check_out_file(path, overwrite)
     try:
         blob = bytes(exp.serialize())
     except ImportError as e:  # jax needs the optional 'flatbuffers' package to serialise

@@ -51,7 +51,6 @@ import math
 import os
 import signal
 import sys
-import threading
 import time
 from typing import Any
 
@@ -72,7 +71,7 @@ from prjax import model as model_lib
 from prjax import pr, viz
 from prjax.config import config_to_dict, validate_config
 from prjax.data import pipeline
-from prjax.errors import ConfigError, DataError, Interrupted, NonFiniteLossError, OutputError
+from prjax.errors import ConfigError, DataError, Interrupted, NonFiniteLossError, OutputError, StopSignals
 from prjax.paths import absolute
 
 log = logging.getLogger("prjax.train")
@@ -588,8 +587,9 @@ def train_and_evaluate(config: ml_collections.ConfigDict, workdir) -> dict:
     ``val`` metrics (main variant) and ``val_variants``, ``best_rmse``,
     ``resumed_from`` (step or None), ``compile_seconds`` and ``seconds``.
     Raises :class:`~prjax.errors.ConfigError` for config errors (before any compilation),
-    :class:`~prjax.errors.IncompatibleCheckpointError` when ``workdir`` holds a run of a
-    different model, :class:`~prjax.errors.NonFiniteLossError` on a NaN/inf loss and
+    :class:`~prjax.errors.WorkdirBusyError` when another training holds ``workdir``'s lock
+    (:class:`prjax.checkpoint.WorkdirLock`), :class:`~prjax.errors.IncompatibleCheckpointError` when
+    ``workdir`` holds a run of a different model, :class:`~prjax.errors.NonFiniteLossError` on a NaN/inf loss and
     :class:`~prjax.errors.CheckpointSaveError` when a checkpoint cannot be written.
     """
     t_start = time.time()
@@ -606,31 +606,7 @@ def train_and_evaluate(config: ml_collections.ConfigDict, workdir) -> dict:
     return run.summary()
 
 
-class _StopSignals:
-    """While active: SIGINT (Ctrl-C) and SIGTERM (what schedulers send) only record the signal, so the
-    loop finishes the current step, saves it and stops (:meth:`Run.stop`). A second signal stops at
-    once with ``KeyboardInterrupt`` and saves nothing (the last checkpoint stays). Outside the main
-    thread (signals cannot be caught there) it does nothing."""
-
-    SIGNALS = (signal.SIGINT, signal.SIGTERM)
-
-    def __init__(self):
-        self.signum: int | None = None
-        self._previous: dict = {}
-
-    def _handle(self, signum, frame) -> None:
-        if self.signum is not None:
-            raise KeyboardInterrupt
-        self.signum = int(signum)
-
-    def __enter__(self) -> "_StopSignals":
-        if threading.current_thread() is threading.main_thread():
-            self._previous = {s: signal.signal(s, self._handle) for s in self.SIGNALS}
-        return self
-
-    def __exit__(self, *exc) -> None:
-        for s, h in self._previous.items():
-            signal.signal(s, h)
+_StopSignals = StopSignals          # finish the step, save, raise Interrupted (prjax.errors.StopSignals)
 
 
 @dataclasses.dataclass
@@ -648,7 +624,7 @@ class Run:
         self.config, self.workdir, self.t_start = config, workdir, t_start
         self.proc, self.nproc = jax.process_index(), jax.process_count()
         self.primary = self.proc == 0
-        self.ckpts = self.train_iter = self.pbar = None
+        self.ckpts = self.train_iter = self.pbar = self.lock = None
 
     def say(self, *a) -> None:
         if self.primary:
@@ -664,6 +640,8 @@ class Run:
             workdir.mkdir(parents=True, exist_ok=True)
         except OSError as e:
             raise OutputError(f"cannot create the work directory {workdir}: {e}") from e
+        if self.primary:               # one training per work directory (released by close())
+            self.lock = ckpt_lib.WorkdirLock(workdir).acquire()
         self.ckpts = ckpt_lib.Checkpoints(workdir, keep=config.keep_checkpoints, primary=self.primary)
         resuming = self.ckpts.latest_step() is not None
         changes = {}
@@ -864,7 +842,8 @@ class Run:
     def _data_item(self) -> dict:
         return {"train_iterator": self.train_iter.state(), "step": self.step,
                 "epoch": self.step // self.steps_per_epoch,
-                "best_rmse": self.best_rmse if math.isfinite(self.best_rmse) else None}
+                "best_rmse": self.best_rmse if math.isfinite(self.best_rmse) else None,
+                ckpt_lib.MODEL_KEY: ckpt_lib.model_settings(self.config)}
 
     def _host_state_dict(self):
         return serialization.to_state_dict(self.task.host_state(self.state))
@@ -919,8 +898,12 @@ class Run:
             if self.ckpts is not None:
                 self.ckpts.close(quiet=quiet)
         finally:
-            if self.train_iter is not None:
-                self.train_iter.close()
+            try:
+                if self.train_iter is not None:
+                    self.train_iter.close()
+            finally:
+                if self.lock is not None:      # after the last save has finished
+                    self.lock.release()
 
     def summary(self) -> dict:
         if self.primary:

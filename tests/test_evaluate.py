@@ -195,6 +195,10 @@ def test_config_that_does_not_match_the_checkpoint(tiny_workdir, tmp_path, capsy
     saved = json.loads((tiny_workdir / "config.json").read_text())
     saved["model"]["num_planes"] = 16
     (wd / "config.json").write_text(json.dumps(saved))
+    code, _, err = run_main(["--checkpoint", str(wd)], capsys)     # the settings saved in the checkpoint say 8
+    assert code == 2 and "model.num_planes=8 in the checkpoint, 16 in" in err
+    for step_dir in (wd / "checkpoints").iterdir():                 # a checkpoint saved without them: the shapes
+        shutil.rmtree(step_dir / "data", ignore_errors=True)
     code, _, err = run_main(["--checkpoint", str(wd)], capsys)
     assert code == 2 and "does not fit the network" in err and "num_planes=16" in err
     # a config override of a field that does not exist
@@ -228,3 +232,81 @@ def test_command_line_exit_code_without_traceback(tmp_path):
                        capture_output=True, text=True, cwd=tmp_path, timeout=120)
     assert r.returncode == 2
     assert "checkpoint not found" in r.stderr and "Traceback" not in r.stderr
+
+
+def _tiny_folder(root):
+    import cv2
+
+    for d in ("image", "sparse", "gt"):
+        (root / d).mkdir(parents=True, exist_ok=True)
+    rng = np.random.default_rng(0)
+    cv2.imwrite(str(root / "image" / "a.png"), rng.integers(0, 255, (16, 16, 3), dtype=np.uint8))
+    cv2.imwrite(str(root / "sparse" / "a.png"), np.where(rng.random((16, 16)) < 0.3, 512, 0).astype(np.uint16))
+    cv2.imwrite(str(root / "gt" / "a.png"), np.full((16, 16), 512, np.uint16))
+    return root
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--height", "-5"], "--height must be a positive number of pixels (0 = the dataset's size), got -5"),
+    (["--width", "-1"], "--width must be a positive number of pixels (0 = the dataset's size), got -1"),
+    (["--depth_scale", "inf"], "--depth_scale must be a positive, finite number"),
+    (["--depth_scale", "nan"], "--depth_scale must be a positive, finite number"),
+    (["--depth_scale", "-256"], "--depth_scale must be a positive, finite number"),
+    (["--max_images", "-1"], "--max_images must be >= 0 (0 = all frames), got -1"),
+], ids=["height", "width", "scale inf", "scale nan", "scale negative", "max_images"])
+def test_bad_numeric_arguments_are_refused(tmp_path, capsys, args, message):
+    """Issue 22, items 10 and 12: the argument checks export has (positive, finite), before any frame is read."""
+    root = _tiny_folder(tmp_path / "frames")
+    code, _, err = run_main(["--baselines_only", "--dataset", "folder", "--data_path", str(root),
+                             "--out", str(tmp_path / "o"), *args], capsys)
+    lines = err.strip().splitlines()
+    assert code == 2 and len(lines) == 1 and lines[0].startswith(f"error: {message}"), err
+    assert not (tmp_path / "o").exists()
+
+
+def test_a_size_larger_than_the_nyu_frame_is_refused(realdata, tmp_path, capsys):
+    """Issue 22, item 7: --height 1000 --width 2000 on 640x480 frames enlarged image and ground truth and
+    scored at 2000x1000; it is refused, and a size up to the frame still works."""
+    base = ["--baselines_only", "--dataset", "nyu", "--data_path", str(realdata / "nyu"), "--max_images", "1",
+            "--baselines", "nearest", "--out", str(tmp_path / "o")]
+    code, _, err = run_main(base + ["--height", "1000", "--width", "2000"], capsys)
+    lines = err.strip().splitlines()
+    assert code == 2 and len(lines) == 1, err
+    assert "2000x1000 (W x H) is larger than the frame 640x480" in lines[0] and "up to 640x480" in lines[0], err
+    code, _, err = run_main(base + ["--height", "480", "--width", "640"], capsys)
+    assert code == 0, err
+
+
+@pytest.mark.slow
+def test_a_checkpoint_without_config_json_refuses_other_model_settings(tiny_workdir, tmp_path, capsys):
+    """Issue 22, item 4: a checkpoint copied away from its config.json, evaluated with a --config whose
+    plane setup differs (same array shapes), gave wrong numbers silently. Every checkpoint now carries
+    its model settings; a disagreement is one line. Checkpoints saved without them still load."""
+    step = ckpt_lib.finished_steps(tiny_workdir / "checkpoints")[-1]
+    bare = tmp_path / "bare" / str(step)
+    shutil.copytree(tiny_workdir / "checkpoints" / str(step), bare)
+    cfg_file = REPO / "configs" / "synthetic_tiny.py"
+    assert ckpt_lib.saved_model_settings(bare)["plane_setup"] == "UR"
+    for override, field in (("model.plane_setup=UA", "model.plane_setup='UR' in the checkpoint, 'UA' in --config"),
+                            ("model.gf_radius=2", "model.gf_radius=4 in the checkpoint, 2 in --config"),
+                            ("model.max_depth=80.0", "model.max_depth=10.0 in the checkpoint, 80.0 in --config")):
+        code, _, err = run_main(["--checkpoint", bare, "--config", cfg_file, f"--config.{override}",
+                                 "--out", tmp_path / "o"], capsys)
+        lines = err.strip().splitlines()
+        assert code == 2 and len(lines) == 1 and field in lines[0], err
+        assert lines[0].startswith(f"error: checkpoint {bare} was trained with other model settings"), err
+    # an inference-time setting may differ; the settings that match load
+    ck = ckpt_lib.load_for_inference(bare, cfg_file, ["model.dtype=bfloat16"])
+    assert ck.config.model.plane_setup == "UR"
+    # a config.json that was edited after training is caught the same way
+    wd = tmp_path / "edited"
+    shutil.copytree(tiny_workdir / "checkpoints", wd / "checkpoints")
+    saved = json.loads((tiny_workdir / "config.json").read_text())
+    saved["model"]["plane_setup"] = "DA"
+    (wd / "config.json").write_text(json.dumps(saved))
+    with pytest.raises(ckpt_lib.CheckpointError, match=r"model.plane_setup='UR' in the checkpoint, 'DA' in .*config.json"):
+        ckpt_lib.load_checkpoint(wd)
+    # a checkpoint saved before the settings were (the shipped one has none): loads unchecked
+    shutil.rmtree(bare / "data")
+    assert ckpt_lib.saved_model_settings(bare) is None
+    assert ckpt_lib.load_for_inference(bare, cfg_file, ["model.plane_setup=UA"]).config.model.plane_setup == "UA"
