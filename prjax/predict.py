@@ -93,6 +93,7 @@ from prjax import viz
 from prjax.data import units
 from prjax.data.folder import DepthFiles, load_frame
 from prjax.data.io import IMAGE_EXTS
+from prjax.data.pipeline import Holdout
 from prjax.errors import DataError, Interrupted, OutputError, StopSignals, UsageError
 from prjax.model import inference_fn
 from prjax.paths import absolute, write_text_atomic
@@ -292,14 +293,16 @@ def check_min_confidence(min_confidence, ck=None) -> float | None:
 
 def predict_frames(ck, frames, out_dir, *, depth_scale: float = 256.0, kitti_submission: bool = False,
                    panels: bool = True, min_confidence: float | None = None, overwrite: bool = False,
-                   verbose: bool = True) -> list[dict]:
+                   holdout: float = 0.0, verbose: bool = True) -> list[dict]:
     """Run the network of ``ck`` (a :class:`prjax.checkpoint.Checkpoint`) on path triples, write the outputs.
 
     Every frame is read and checked before the first prediction, and the output folder too
     (:func:`check_out_dir`: no input file in it, no file predict did not write replaced unless
     ``overwrite``), so bad input stops the run before anything is written. Returns one record per
     frame (also in predictions.json). ``min_confidence``: see the module docstring (PR-Net only;
-    a UsageError otherwise).
+    a UsageError otherwise). ``holdout`` > 0: a seeded fraction of each frame's points is held out of
+    its input and scores the prediction (:class:`prjax.data.pipeline.Holdout`, the rule of evaluate's
+    ``--holdout``), for sparse data without ground truth.
     """
     say = print if verbose else (lambda *a, **k: None)
     min_confidence = check_min_confidence(min_confidence, ck)
@@ -313,9 +316,16 @@ def predict_frames(ck, frames, out_dir, *, depth_scale: float = 256.0, kitti_sub
         dup = sorted({n for n in names if names.count(n) > 1})
         raise UsageError(f"several input frames share the output name(s) {dup[:3]}; rename them")
     earlier = check_out_dir(frames, out, kitti_submission=kitti_submission, panels=panels, overwrite=overwrite)
+    held = None
+    if holdout:
+        held = Holdout(None, holdout)
+        if any(g is not None for _, _, g in frames):
+            raise UsageError("--holdout scores on held-out sparse points instead of the ground truth: drop --gt")
     samples, stats = load_user_frames(frames, depth_scale)
+    if held is not None:
+        samples = [held.apply(s, i) for i, s in enumerate(samples)]
     head = {"checkpoint": str(ck.path), "step": ck.step, "depth_png_scale": 256.0, "min_confidence": min_confidence,
-            "depth_scale": float(depth_scale)}
+            "depth_scale": float(depth_scale), "holdout": float(holdout) or None}
     done = {} if kitti_submission else _finished_earlier(out, head, frames, names, outputs, say)
     records = [done[n] for n in names if n in done]
     written = set(earlier) | {f for fs, n in zip(outputs, names) if n in done for f in fs}   # prjax's files in out
@@ -346,7 +356,8 @@ def predict_frames(ck, frames, out_dir, *, depth_scale: float = 256.0, kitti_sub
                     record(pending=outputs[i])
                     records.append(_predict_frame(ck, fn, seen, frames[i], samples[i], stats[i], names[i], out,
                                                   written.add, is_pr=is_pr, kitti_submission=kitti_submission,
-                                                  panels=panels, min_confidence=min_confidence, say=say))
+                                                  panels=panels, min_confidence=min_confidence, holdout=holdout,
+                                                  say=say))
             records.sort(key=lambda r: names.index(r["name"]))
             record(complete=stopped is None)
         except BaseException:      # a second signal, a failed write: predictions.json says what was written
@@ -394,7 +405,7 @@ def _finished_earlier(out: pathlib.Path, head: dict, frames, names, outputs, say
 
 
 def _predict_frame(ck, fn, seen, frame, s, st, name, out, begin, *, is_pr, kitti_submission, panels,
-                   min_confidence, say) -> dict:
+                   min_confidence, holdout, say) -> dict:
     """Predict one frame, write its files (``begin(file name)`` before each) and return its record."""
     rgb_path, sp_path, gt_path = frame
     rgb = jax.numpy.asarray(s["rgb"][None])
@@ -440,14 +451,14 @@ def _predict_frame(ck, fn, seen, frame, s, st, name, out, begin, *, is_pr, kitti
     if not kitti_submission:
         begin(f"{name}.npy")
         np.save(out / f"{name}.npy", depth)
-        gt = s["gt"][..., 0] if gt_path is not None else None
+        gt = s["gt"][..., 0] if gt_path is not None or holdout else None
         if gt is not None:
             rec.update(_errors(depth, gt))
             if "rmse" in rec:
                 rec["baselines"] = {k: _errors(fill(s["sparse"])[..., 0], gt) for k, fill in bl.BASELINES.items()}
             if min_confidence is not None:
                 rec.update({f"kept_{k}": v for k, v in _errors(depth, np.where(keep, gt, 0)).items()})
-            rec["gt"] = str(gt_path)
+            rec["gt"] = str(gt_path) if gt_path is not None else f"holdout {holdout:g} of the sparse points"
         if panels:
             panel = viz.prediction_panel(
                 s["rgb"], s["sparse"], depth,
@@ -461,7 +472,7 @@ def _predict_frame(ck, fn, seen, frame, s, st, name, out, begin, *, is_pr, kitti
         msg += f", {100 * rec['kept_fraction']:.1f} % of the pixels kept (confidence >= {min_confidence:g})"
     if "rmse" in rec:
         msg += (f", RMSE {rec['rmse']:.3f} m, MAE {rec['mae']:.3f} m (linear interpolation: RMSE "
-                f"{rec['baselines']['linear']['rmse']:.3f} m)")
+                f"{rec['baselines']['linear']['rmse']:.3f} m)" + (" on held-out points" if holdout else ""))
     say(msg)
     return rec
 

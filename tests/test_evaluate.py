@@ -310,3 +310,26 @@ def test_a_checkpoint_without_config_json_refuses_other_model_settings(tiny_work
     shutil.rmtree(bare / "data")
     assert ckpt_lib.saved_model_settings(bare) is None
     assert ckpt_lib.load_for_inference(bare, cfg_file, ["model.plane_setup=UA"]).config.model.plane_setup == "UA"
+
+
+def test_holdout_on_real_lidar_scans(realdata, tmp_path, capsys):
+    """evaluate --holdout on the real KITTI scans (no ground truth): 20 % of each scan's points score the
+    baselines' completion of the other 80 %; linear interpolation's figure is recomputed here."""
+    from prjax import baselines as bl
+    from prjax.data.folder import FolderDataset
+    from prjax.data.pipeline import Holdout
+
+    code, out, err = run_main(["--baselines_only", "--dataset", "folder", "--data_path",
+                               realdata / "kitti" / "lidar_frames", "--holdout", 0.2, "--baselines", "linear,nearest",
+                               "--units", "kitti", "--out", tmp_path / "ev"], capsys)
+    assert code == 0, err
+    res = json.loads((tmp_path / "ev" / "metrics.json").read_text())
+    assert res["holdout"] == 0.2 and "20% of each frame's points, held out" in out
+    ds = Holdout(FolderDataset(realdata / "kitti" / "lidar_frames"), 0.2)
+    s = ds.get(1)
+    n = int((FolderDataset(realdata / "kitti" / "lidar_frames").get(1)["sparse"] > 0).sum())
+    assert int((s["gt"] > 0).sum()) == round(0.2 * n)
+    lin, g = bl.linear_fill(s["sparse"])[..., 0], s["gt"][..., 0]
+    expect = 1000 * float(np.sqrt(np.mean((lin[g > 0] - g[g > 0]) ** 2)))
+    assert res["methods"]["linear"]["per_image"][1]["rmse"] == pytest.approx(expect, rel=1e-4)
+    assert res["methods"]["nearest"]["aggregate"]["rmse"] > res["methods"]["linear"]["aggregate"]["rmse"]

@@ -292,5 +292,5 @@ def test_holdout_scores_on_held_out_points():
     a, b = h.get(0), h.get(1)
     assert int((a["gt"] > 0).sum()) == 75 and np.array_equal(h.get(0)["gt"], a["gt"])
     assert not np.array_equal(a["gt"], b["gt"])                           # seeded by frame
-    with pytest.raises(DataError, match="holdout fraction"):
+    with pytest.raises(ValueError, match="--holdout must be a fraction"):
         Holdout(One(), 1.0)

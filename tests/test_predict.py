@@ -7,6 +7,7 @@ forward pass compiles once for this file. The checkpoint is the session's tiny r
 (tests/test_evaluate.py).
 """
 import json
+import math
 import pathlib
 import shutil
 import subprocess
@@ -531,3 +532,34 @@ def test_an_interrupted_predict_keeps_its_records_and_continues(tiny_workdir, tm
     assert run_main(argv, capsys)[0] == 0 and calls == ["f1", "f2", "f3"]
     calls.clear()
     assert run_main(argv, capsys)[0] == 0 and calls == ["f0", "f1", "f2", "f3"]
+
+
+def test_holdout_scores_on_held_out_points(tiny_workdir, tmp_path, capsys):
+    """--holdout F (no ground truth): a seeded F of each frame's points is the ground truth, the rest the input;
+    the network and the baselines are scored on those points, the same ones in every run."""
+    from prjax import baselines as bl
+    from prjax.data.pipeline import Holdout
+
+    root = small_frames(tmp_path / "in")
+    args = ["--checkpoint", tiny_workdir, "--rgb", root / "rgb", "--sparse", root / "sparse", "--holdout", 0.25,
+            "--no_panels", "--quiet"]
+    code, _, err = run_main(args + ["--out", tmp_path / "a"], capsys)
+    assert code == 0, err
+    rec = json.loads((tmp_path / "a" / "predictions.json").read_text())
+    assert rec["holdout"] == 0.25
+    sp = np.load(root / "sparse" / "f1.npy")[..., None]
+    held = Holdout(None, 0.25).apply({"sparse": sp, "gt": np.zeros_like(sp)}, 1)
+    n = int((sp > 0).sum())
+    assert int((held["gt"] > 0).sum()) == round(0.25 * n) and rec["frames"][1]["sparse_points"] == n - round(0.25 * n)
+    lin = bl.linear_fill(held["sparse"])[..., 0]
+    g = held["gt"][..., 0]
+    expect = float(np.sqrt(np.mean((lin[g > 0] - g[g > 0]) ** 2)))
+    assert rec["frames"][1]["baselines"]["linear"]["rmse"] == pytest.approx(expect, rel=1e-5)
+    assert rec["frames"][1]["gt"] == "holdout 0.25 of the sparse points" and math.isfinite(rec["frames"][1]["rmse"])
+    code, _, _ = run_main(args + ["--out", tmp_path / "b"], capsys)
+    again = json.loads((tmp_path / "b" / "predictions.json").read_text())
+    assert [f["rmse"] for f in again["frames"]] == [f["rmse"] for f in rec["frames"]]
+    code, _, err = run_main(args + ["--out", tmp_path / "c", "--gt", root / "sparse"], capsys)
+    assert code == 2 and "drop --gt" in err
+    code, _, err = run_main(args[:-4] + ["--holdout", "1.5", "--out", tmp_path / "d"], capsys)
+    assert code == 2 and "--holdout must be a fraction in (0, 1)" in err

@@ -52,7 +52,7 @@ from prjax.data.kitti import KITTIDataset
 from prjax.data.nyu import NYUDataset
 from prjax.data.sparse import holdout_split
 from prjax.data.synthetic import SyntheticDataset
-from prjax.errors import DataError
+from prjax.errors import DataError, UsageError
 from prjax.paths import absolute
 
 _SENTINEL_END = "end"
@@ -186,15 +186,19 @@ class Holdout:
 
     def __init__(self, dataset, fraction: float, seed: int = 0):
         if not 0.0 < float(fraction) < 1.0:
-            raise DataError(f"holdout fraction must be in (0, 1), got {fraction}")
+            raise UsageError(f"--holdout must be a fraction in (0, 1), got {fraction}")
         self.dataset, self.fraction, self.seed = dataset, float(fraction), int(seed)
 
     def __len__(self) -> int:
         return len(self.dataset)
 
     def get(self, index: int, epoch: int = 0) -> dict:
-        s = dict(self.dataset.get(index, epoch))
+        return self.apply(self.dataset.get(index, epoch), index)
+
+    def apply(self, sample: dict, index: int) -> dict:
+        """``sample`` (frame ``index``) with the held-out points as its ground truth and the rest as its input."""
         rng = np.random.default_rng(np.random.SeedSequence([self.seed, self.TAG, int(index)]))
+        s = dict(sample)
         s["sparse"], s["gt"] = holdout_split(s["sparse"], self.fraction, rng)
         return s
 

@@ -17,6 +17,7 @@ from typing import Sequence
 from prjax import checkpoint as ckpt_lib
 from prjax import cli
 from prjax.config import apply_overrides, base_config, load_config_file
+from prjax.data import pipeline
 from prjax.evaluate import BASELINE_METHODS, DATASET_DEFAULTS, evaluate, prepare_data_config
 from prjax.errors import UsageError
 from prjax.paths import absolute
@@ -65,8 +66,8 @@ def _main(args, overrides) -> int:
         cfg = apply_overrides(load_config_file(args.config) if args.config else base_config(), overrides)
     reg = ckpt_lib.load_checkpoint(args.regression_checkpoint, None, args.which) if args.regression_checkpoint \
         else None
-    if args.holdout and not 0.0 < args.holdout < 1.0:
-        raise UsageError(f"--holdout must be a fraction in (0, 1), got {args.holdout}")
+    if args.holdout:
+        pipeline.Holdout(None, args.holdout)             # the range, before anything is read
     cfg = prepare_data_config(cfg, args.dataset, args.data_path, args.height, args.width, overrides,
                               args.depth_scale)
     out = args.out

@@ -17,6 +17,7 @@ import sys
 from typing import Sequence
 
 from prjax import cli
+from prjax.data.pipeline import Holdout
 from prjax.predict import check_depth_scale, check_min_confidence, check_out_dir, match_frames, predict_frames
 
 
@@ -39,6 +40,9 @@ def build_parser():
     p.add_argument("--min_confidence", type=float, default=None, metavar="C",
                    help="PR-Net only: leave pixels with confidence (max softmax probability) < C invalid (0) in "
                         "the 16-bit PNG (the .npy stays dense); predictions.json records the kept fraction")
+    p.add_argument("--holdout", type=float, default=0.0, metavar="F",
+                   help="no ground truth: hold a seeded fraction F (0 < F < 1) of each frame's sparse points out of "
+                        "the input and report RMSE / MAE (network and baselines) on them; 0 = off")
     p.add_argument("--quiet", action="store_true")
     return p
 
@@ -46,13 +50,15 @@ def build_parser():
 def _main(args, overrides) -> int:
     check_min_confidence(args.min_confidence)        # the ranges before any file is read
     check_depth_scale(args.depth_scale)
+    if args.holdout:
+        Holdout(None, args.holdout)                       # the range, before anything is read
     frames = match_frames(args.rgb, args.sparse, args.gt)
     check_out_dir(frames, args.out, kitti_submission=args.kitti_submission, panels=not args.no_panels,
                   overwrite=args.overwrite)                 # before the network is loaded
     ck = cli.load_network(args, overrides)
     predict_frames(ck, frames, args.out, depth_scale=args.depth_scale, kitti_submission=args.kitti_submission,
                    panels=not args.no_panels, min_confidence=args.min_confidence, overwrite=args.overwrite,
-                   verbose=not args.quiet)
+                   holdout=args.holdout, verbose=not args.quiet)
     return 0
 
 
