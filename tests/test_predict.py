@@ -20,6 +20,9 @@ import pytest
 from conftest import call_main
 
 from prjax import predict
+from prjax.errors import UsageError
+from prjax.model import inference_fn
+from prjax.predict import run as predict_run
 from prjax.data.io import read_depth_png
 from prjax.tools import predict as predict_cli
 
@@ -159,7 +162,7 @@ def small_frame(tmp_path):
 
 
 def test_nonpositive_depth_is_reported(tiny_workdir, small_frame, tmp_path, capsys, monkeypatch):
-    real_fn = predict.inference_fn
+    real_fn = predict_run.inference_fn
 
     def shifted_fn(model_config):            # the network, with its top row read out 1 km too close
         fn = real_fn(model_config)
@@ -170,7 +173,7 @@ def test_nonpositive_depth_is_reported(tiny_workdir, small_frame, tmp_path, caps
             return res
         return f
 
-    monkeypatch.setattr(predict, "inference_fn", shifted_fn)
+    monkeypatch.setattr(predict_run, "inference_fn", shifted_fn)
     out = tmp_path / "o"
     code, stdout, err = run_main(["--checkpoint", tiny_workdir, "--rgb", small_frame / "rgb.png",
                                   "--sparse", small_frame / "sparse.png", "--out", out], capsys)
@@ -248,7 +251,7 @@ def test_min_confidence_leaves_unconfident_pixels_invalid(tiny_workdir, small_fr
 
     ck = load_checkpoint(tiny_workdir)
     s = load_frame(small_frame / "rgb.png", small_frame / "sparse.png")
-    res = predict.inference_fn(ck.config.model)(ck.variables, s["rgb"][None], s["sparse"][None])
+    res = inference_fn(ck.config.model)(ck.variables, s["rgb"][None], s["sparse"][None])
     conf = np.asarray(res["confidence"][0, ..., 0])
     c = float(np.median(conf))                        # about half of the pixels are below it
     out = tmp_path / "o"
@@ -335,7 +338,7 @@ def test_out_folder_holding_inputs_is_refused(tmp_path, capsys):
     # a link to an input file counts as the input
     (tmp_path / "o").mkdir()
     (tmp_path / "o" / "f0.npy").symlink_to(root / "sparse" / "f0.npy")
-    with pytest.raises(predict.UsageError, match="link to\\) the input file"):
+    with pytest.raises(UsageError, match="link to\\) the input file"):
         predict.check_out_dir(predict.match_frames(root / "rgb", root / "sparse"), tmp_path / "o", overwrite=True)
 
 
@@ -413,7 +416,7 @@ def test_an_older_predictions_json_still_marks_its_files(tmp_path):
     (out / "predictions.json").write_text(json.dumps({"checkpoint": "x", "step": 1, "depth_png_scale": 256.0,
                                                       "frames": [{"name": "f0"}]}))
     frames = predict.match_frames(root / "rgb", root / "sparse")
-    with pytest.raises(predict.UsageError, match=r"already holds 1 file\(s\).*\(f1\.png\)"):
+    with pytest.raises(UsageError, match=r"already holds 1 file\(s\).*\(f1\.png\)"):
         predict.check_out_dir(frames, out)
     assert predict.check_out_dir(frames[:1], out) >= {"f0.png", "f0.npy", "predictions.json"}
 
@@ -479,7 +482,7 @@ def test_an_interrupted_predict_keeps_its_records_and_continues(tiny_workdir, tm
         write_png16(root / "sparse" / f"f{i}.png", sp)
     out = tmp_path / "o"
     argv = ["--checkpoint", tiny_workdir, "--rgb", root / "rgb", "--sparse", root / "sparse", "--out", out]
-    real = predict._predict_frame
+    real = predict_run._predict_frame
     calls = []
 
     def signal_during(k, signum=None, raise_=None):
@@ -491,7 +494,7 @@ def test_an_interrupted_predict_keeps_its_records_and_continues(tiny_workdir, tm
             if len(calls) == k and raise_ is not None:
                 raise raise_
             return rec
-        monkeypatch.setattr(predict, "_predict_frame", wrapped)
+        monkeypatch.setattr(predict_run, "_predict_frame", wrapped)
 
     def listing():
         return json.loads((out / "predictions.json").read_text())
@@ -510,7 +513,7 @@ def test_an_interrupted_predict_keeps_its_records_and_continues(tiny_workdir, tm
         assert rec["files"] == files and sorted(os.listdir(out)) == files
         # the same command continues with the two missing frames
         calls.clear()
-        monkeypatch.setattr(predict, "_predict_frame", real)
+        monkeypatch.setattr(predict_run, "_predict_frame", real)
         signal_during(0)
         code, stdout, err = run_main(argv, capsys)
         assert code == 0, err

@@ -1,0 +1,244 @@
+"""The prediction run of :mod:`prjax.predict`: every frame through the network, its files written and
+recorded in ``predictions.json`` as it goes (so that an interrupted run can continue)."""
+from __future__ import annotations
+
+import contextlib
+import pathlib
+import signal
+import sys
+import time
+
+import jax
+import numpy as np
+
+from prjax import baselines as bl
+from prjax import depth as depth_lib
+from prjax import viz
+from prjax.data.pipeline import Holdout
+from prjax.errors import DataError, Interrupted, OutputError, StopSignals, UsageError
+from prjax.model import inference_fn
+from prjax.paths import absolute
+from prjax.predict.frames import check_min_confidence, load_user_frames
+from prjax.predict.outdir import PNG_MARK, PREDICTIONS_FILE, check_out_dir, finished_earlier, output_names, write_json
+
+__all__ = ["predict_frames"]
+
+_WARM: dict[int, set] = {}   # frame sizes each cached inference function has been compiled for
+
+
+def predict_frames(ck, frames, out_dir, *, depth_scale: float = 256.0, kitti_submission: bool = False,
+                   panels: bool = True, min_confidence: float | None = None, overwrite: bool = False,
+                   holdout: float = 0.0, verbose: bool = True) -> list[dict]:
+    """Run the network of ``ck`` (a :class:`prjax.checkpoint.Checkpoint`) on path triples, write the outputs.
+
+    Every frame is read and checked before the first prediction, and the output folder too
+    (:func:`check_out_dir`: no input file in it, no file predict did not write replaced unless
+    ``overwrite``), so bad input stops the run before anything is written. Returns one record per
+    frame (also in predictions.json). ``min_confidence``: see the module docstring (PR-Net only;
+    a UsageError otherwise). ``holdout`` > 0: a seeded fraction of each frame's points is held out of
+    its input and scores the prediction (:class:`prjax.data.pipeline.Holdout`, the rule of evaluate's
+    ``--holdout``), for sparse data without ground truth.
+    """
+    say = print if verbose else (lambda *a, **k: None)
+    min_confidence = check_min_confidence(min_confidence, ck)
+    if min_confidence is not None and kitti_submission:
+        raise UsageError("--min_confidence leaves pixels empty, but the KITTI benchmark expects a dense depth map "
+                         "for every pixel: drop one of --min_confidence and --kitti_submission")
+    out = absolute(out_dir)
+    outputs = output_names(frames, kitti_submission=kitti_submission, panels=panels)
+    names = _frame_names(outputs)
+    earlier = check_out_dir(frames, out, kitti_submission=kitti_submission, panels=panels, overwrite=overwrite)
+    samples, stats = _load_frames(frames, depth_scale, holdout)
+    head = {"checkpoint": str(ck.path), "step": ck.step, "depth_png_scale": 256.0, "min_confidence": min_confidence,
+            "depth_scale": float(depth_scale), "holdout": float(holdout) or None}
+    done = {} if kitti_submission else finished_earlier(out, head, frames, names, outputs, say)
+    listing = _Listing(out, head, kitti_submission, records=[done[n] for n in names if n in done],
+                       written=set(earlier) | {f for fs, n in zip(outputs, names) if n in done for f in fs})
+    fn = inference_fn(ck.config.model)
+    options = dict(is_pr=ck.name == "prnet", kitti_submission=kitti_submission, panels=panels,
+                   min_confidence=min_confidence, holdout=holdout, say=say)
+
+    def predict(i):
+        return _predict_frame(ck, fn, _WARM.setdefault(id(fn), set()), frames[i], samples[i], stats[i], names[i],
+                              out, listing.written.add, **options)
+
+    stopped = _predict_all(listing, [i for i, n in enumerate(names) if n not in done], outputs, names, predict)
+    if stopped is not None:
+        n_rec = len(listing.records)
+        where = (f"{PREDICTIONS_FILE} in {out} lists the {n_rec} frame(s) written; run the same command to "
+                 f"continue with the other {len(names) - n_rec}") if not kitti_submission else (
+                 f"their PNGs are in {out}; the same command predicts all frames again")
+        raise Interrupted(f"{signal.Signals(stopped).name} after {n_rec} of {len(names)} frames: {where}",
+                          exit_code=128 + int(stopped))
+    say(f"wrote {len(listing.records) - len(done)} frame(s) to {out}")
+    return listing.records
+
+
+def _frame_names(outputs) -> list[str]:
+    """Each frame's output name (its first file without ".png"); a UsageError when two frames share one."""
+    names = [files[0][:-len(".png")] for files in outputs]
+    if len(set(names)) != len(names):
+        dup = sorted({n for n in names if names.count(n) > 1})
+        raise UsageError(f"several input frames share the output name(s) {dup[:3]}; rename them")
+    return names
+
+
+def _load_frames(frames, depth_scale: float, holdout: float) -> tuple[list[dict], list[dict]]:
+    """(samples, stats) of every frame, checked; with ``holdout`` the held-out points are their ground truth."""
+    held = None
+    if holdout:
+        held = Holdout(None, holdout)
+        if any(g is not None for _, _, g in frames):
+            raise UsageError("--holdout scores on held-out sparse points instead of the ground truth: drop --gt")
+    samples, stats = load_user_frames(frames, depth_scale)
+    if held is not None:
+        samples = [held.apply(s, i) for i, s in enumerate(samples)]
+    return samples, stats
+
+
+class _Listing:
+    """``predictions.json`` of a run: the header, the finished frames' records and every file written in
+    the folder (rewritten before each frame, so that it lists that frame's files before they exist)."""
+
+    def __init__(self, out: pathlib.Path, head: dict, kitti_submission: bool, records: list, written: set):
+        self.out, self.head, self.kitti = out, head, kitti_submission
+        self.records, self.written = records, written
+        if not kitti_submission:
+            self.written.add(PREDICTIONS_FILE)
+
+    def write(self, pending=(), complete: bool = False) -> None:
+        """predictions.json: the finished frames and the files written (+ ``pending``: those about to be)."""
+        if not self.kitti:
+            write_json(self.out / PREDICTIONS_FILE, {**self.head, "complete": complete, "frames": self.records,
+                                                     "files": sorted(self.written | set(pending))})
+
+
+def _predict_all(listing: _Listing, todo, outputs, names, predict) -> int | None:
+    """Predict the frames ``todo`` (``predict(i)`` -> record) under :class:`StopSignals`; returns the signal
+    that stopped the run between two frames, or None. predictions.json says what was written, whatever
+    happens (a second signal, a failed write)."""
+    stopped = None
+    try:
+        try:
+            listing.out.mkdir(parents=True, exist_ok=True)
+            with StopSignals() as stop:        # SIGINT / SIGTERM: finish the frame, record, stop
+                for i in todo:
+                    if stop.signum is not None:
+                        stopped = stop.signum
+                        break
+                    # this frame's files are listed before the first is written (a SIGKILL leaves them
+                    # listed: see check_out_dir); its record once all are written
+                    listing.write(pending=outputs[i])
+                    listing.records.append(predict(i))
+            listing.records.sort(key=lambda r: names.index(r["name"]))
+            listing.write(complete=stopped is None)
+        except BaseException:      # a second signal, a failed write: predictions.json says what was written
+            with contextlib.suppress(OSError):
+                listing.write()
+            raise
+    except OSError as e:
+        raise OutputError(f"cannot write the predictions in {listing.out}: {e}") from e
+    return stopped
+
+
+def _predict_frame(ck, fn, seen, frame, s, st, name, out, begin, *, is_pr, kitti_submission, panels,
+                   min_confidence, holdout, say) -> dict:
+    """Predict one frame, write its files (``begin(file name)`` before each) and return its record."""
+    rgb_path, sp_path, gt_path = frame
+    res, depth, dt = _run_network(ck, fn, seen, s, rgb_path, say)
+    shape = tuple(s["rgb"].shape[:2])
+    rec = {"name": name, "rgb": str(rgb_path), "sparse": str(sp_path), "height": shape[0], "width": shape[1],
+           "seconds": dt, "sparse_points": int((s["sparse"] > 0).sum()),
+           "sparse_nonfinite": st["sparse_nonfinite"],
+           "depth_min": float(depth.min()), "depth_max": float(depth.max())}
+    if gt_path is not None:
+        rec["gt_nonfinite"] = st["gt_nonfinite"]
+    _check_depth(rec, s, res, depth, name, is_pr, say)
+    png_depth, keep = depth, None
+    if min_confidence is not None:
+        keep = np.asarray(res["confidence"][0, ..., 0]) >= min_confidence
+        png_depth = np.where(keep, depth, np.float32(0))
+        rec["kept_fraction"] = float(keep.mean())
+    begin(f"{name}.png")
+    viz.save_depth_png16(out / f"{name}.png", png_depth, text=PNG_MARK)
+    if not kitti_submission:
+        begin(f"{name}.npy")
+        np.save(out / f"{name}.npy", depth)
+        gt = s["gt"][..., 0] if gt_path is not None or holdout else None
+        if gt is not None:
+            _score(rec, s, depth, gt, keep, gt_path, holdout)
+        if panels:
+            panel = viz.prediction_panel(
+                s["rgb"], s["sparse"], depth,
+                plane_index=np.asarray(res["plane_index"][0]) if is_pr else None,
+                confidence=np.asarray(res["confidence"][0]) if is_pr else None,
+                gt=gt, num_planes=int(ck.config.model.num_planes) if is_pr else None)
+            begin(f"{name}_panel.png")
+            viz.save_png(out / f"{name}_panel.png", panel, text=PNG_MARK)
+    say(_frame_line(rec, name, min_confidence, holdout))
+    return rec
+
+
+def _run_network(ck, fn, seen: set, s: dict, rgb_path, say):
+    """(outputs, depth (H, W) float32 m, seconds) of the network on one frame; the first call at a frame
+    size compiles (timed apart, so that the seconds are the prediction's)."""
+    rgb = jax.numpy.asarray(s["rgb"][None])
+    sparse = jax.numpy.asarray(s["sparse"][None])
+    shape = tuple(s["rgb"].shape[:2])
+    if shape not in seen:
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn(ck.variables, rgb, sparse))
+        say(f"compiled for {shape[1]}x{shape[0]} (WxH) in {time.perf_counter() - t0:.1f} s")
+        seen.add(shape)
+    t0 = time.perf_counter()
+    res = jax.block_until_ready(fn(ck.variables, rgb, sparse))
+    dt = time.perf_counter() - t0
+    depth = np.asarray(res["depth"][0, ..., 0], np.float32)
+    if not np.isfinite(depth).all():
+        raise DataError(f"the network produced non-finite depth for {rgb_path} (a broken checkpoint?)")
+    return res, depth, dt
+
+
+def _check_depth(rec: dict, s: dict, res, depth: np.ndarray, name: str, is_pr: bool, say) -> None:
+    """Record and report what the 16-bit PNG cannot hold and the sparse points beyond the model's range."""
+    if is_pr:       # sparse points the model cannot reach keep their measured values (prjax.depth)
+        rec["beyond_range"] = depth_lib.beyond_range(s["sparse"][None], np.asarray(res["planes"]))[0]
+        if rec["beyond_range"]["points"]:
+            print(f"warning: {name}: {depth_lib.describe_beyond_range(rec['beyond_range'])}",
+                  file=sys.stderr, flush=True)
+    if depth.max() > 65535 / 256.0:
+        say(f"warning: {name}: depth up to {depth.max():.1f} m is clipped to 255.996 m in the 16-bit PNG")
+    if (nonpos := int((depth <= 0).sum())):
+        rec["nonpositive_pixels"] = nonpos
+        say(f"warning: {name}: {nonpos} pixel(s) have predicted depth <= 0 (down to {depth.min():.2f} m: "
+            "the network reads out below its nearest plane - is the input far outside its training range?); "
+            "they are 0 (= invalid) in the 16-bit PNG")
+
+
+def _score(rec: dict, s: dict, depth: np.ndarray, gt: np.ndarray, keep, gt_path, holdout: float) -> None:
+    """RMSE / MAE of the network and the baselines on the frame's ground truth (or held-out points)."""
+    rec.update(_errors(depth, gt))
+    if "rmse" in rec:
+        rec["baselines"] = {k: _errors(fill(s["sparse"])[..., 0], gt) for k, fill in bl.BASELINES.items()}
+    if keep is not None:
+        rec.update({f"kept_{k}": v for k, v in _errors(depth, np.where(keep, gt, 0)).items()})
+    rec["gt"] = str(gt_path) if gt_path is not None else f"holdout {holdout:g} of the sparse points"
+
+
+def _frame_line(rec: dict, name: str, min_confidence, holdout: float) -> str:
+    msg = f"{name}: {rec['width']}x{rec['height']}, {rec['sparse_points']} sparse points, {rec['seconds'] * 1e3:.0f} ms"
+    if "kept_fraction" in rec:
+        msg += f", {100 * rec['kept_fraction']:.1f} % of the pixels kept (confidence >= {min_confidence:g})"
+    if "rmse" in rec:
+        msg += (f", RMSE {rec['rmse']:.3f} m, MAE {rec['mae']:.3f} m (linear interpolation: RMSE "
+                f"{rec['baselines']['linear']['rmse']:.3f} m)" + (" on held-out points" if holdout else ""))
+    return msg
+
+
+def _errors(depth: np.ndarray, gt: np.ndarray) -> dict:
+    """RMSE and MAE (m) of ``depth`` over the valid (> 0) ground truth ({} when there is none)."""
+    valid = gt > 0
+    if not valid.any():
+        return {}
+    err = depth[valid] - gt[valid]
+    return {"rmse": float(np.sqrt(np.mean(err ** 2))), "mae": float(np.mean(np.abs(err)))}
