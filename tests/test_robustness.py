@@ -17,6 +17,7 @@ import pytest
 from conftest import call_main
 
 from prjax import robustness as rb
+from prjax.robustness import run as rb_run
 from prjax.checkpoint import load_checkpoint
 from prjax.data.io import read_depth_png, read_intrinsics_txt, read_kitti_calib
 from prjax.data.sparse import PATTERNS, uniform_sparse
@@ -324,7 +325,7 @@ def test_regression_network_skips_the_calibration(tiny_workdir, tmp_path, monkey
         assert model_config.name == "regression"
         return lambda variables, rgb, sparse: {"depth": np.full(sparse.shape, 2.0, np.float32)}
 
-    monkeypatch.setattr(rb, "inference_fn", depth_only)
+    monkeypatch.setattr(rb_run, "inference_fn", depth_only)
     res = rb.run_robustness(reg, tmp_path, dataset="synthetic", quick=True, verbose=False)
     assert "regression network: it has no per-pixel confidence" in res["protocols"]["calibration"]["skipped"]
     assert "regression" in res["methods"] and "sparsification.png" not in {p.name for p in tmp_path.iterdir()}
