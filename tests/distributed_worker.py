@@ -86,7 +86,9 @@ class ConcatShards:
 
 
 def use_concat_shards(k: int):
-    real = train._make_data
+    from prjax.train import setup        # where Run looks up _make_data
+
+    real = setup._make_data
 
     def make_data(config, shard_index, shard_count):
         assert (shard_index, shard_count) == (0, 1)
@@ -94,7 +96,7 @@ def use_concat_shards(k: int):
         parts = [real(config, i, k) for i in range(k)]
         return train_ds, val_ds, ConcatShards([p[2] for p in parts]), val_iter, local_batch
 
-    train._make_data = make_data
+    setup._make_data = make_data
 
 
 RECORD = {}

@@ -21,6 +21,7 @@ import jax
 from conftest import config_with
 from prjax import checkpoint as ckpt_lib
 from prjax import train as train_lib
+from prjax.train import setup as train_setup   # where Run looks up build_task
 from prjax.config import apply_overrides, base_config, load_config_file, validate_config
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
@@ -338,7 +339,7 @@ def test_closed_event_loop_reports_are_dropped(capsys):
 @pytest.mark.slow
 def test_refuses_incompatible_model(base_run, monkeypatch):
     workdir, _, _ = base_run
-    monkeypatch.setattr(train_lib, "build_task", lambda *a, **k: pytest.fail("compiled before the check"))
+    monkeypatch.setattr(train_setup, "build_task", lambda *a, **k: pytest.fail("compiled before the check"))
     with pytest.raises(ckpt_lib.IncompatibleCheckpointError, match="model.num_planes"):
         train_lib.train_and_evaluate(small_config(**{"model.num_planes": 16}), str(workdir))
 
@@ -487,12 +488,12 @@ def test_batch_larger_than_the_data_leaves_no_work_directory(tmp_path):
 def test_resume_refuses_a_new_batch_size_and_records_other_changes(base_run, tmp_path, monkeypatch):
     workdir = tmp_path / "run"
     train_lib.train_and_evaluate(small_config(max_steps=4), str(workdir))
-    real_build = train_lib.build_task
-    monkeypatch.setattr(train_lib, "build_task", lambda *a, **k: pytest.fail("compiled before the check"))
+    real_build = train_setup.build_task
+    monkeypatch.setattr(train_setup, "build_task", lambda *a, **k: pytest.fail("compiled before the check"))
     with pytest.raises(ckpt_lib.IncompatibleCheckpointError, match=r"batch_size 4 -> 8"):
         train_lib.train_and_evaluate(small_config(max_steps=8, batch_size=8), str(workdir))
     assert json.loads((workdir / "config.json").read_text())["batch_size"] == 4    # untouched
-    monkeypatch.setattr(train_lib, "build_task", real_build)
+    monkeypatch.setattr(train_setup, "build_task", real_build)
     s = train_lib.train_and_evaluate(small_config(max_steps=6), str(workdir))
     assert s["resumed_from"] == 4 and s["step"] == 6
     records = train_lib.read_jsonl(workdir / ckpt_lib.CONFIG_CHANGES_FILE)
@@ -507,7 +508,7 @@ def test_corrupt_config_json_is_named(tmp_path):
 
 
 def test_config_error_is_reported_before_compiling(tmp_path, monkeypatch):
-    monkeypatch.setattr(train_lib, "build_task", lambda *a, **k: pytest.fail("compiled"))
+    monkeypatch.setattr(train_setup, "build_task", lambda *a, **k: pytest.fail("compiled"))
     with pytest.raises(ValueError, match="plane setup"):
         train_lib.train_and_evaluate(small_config(**{"model.plane_setup": "ZZ"}), str(tmp_path / "w"))
     assert not (tmp_path / "w" / "checkpoints").exists()
@@ -649,7 +650,7 @@ def test_init_from_starts_from_the_checkpoint_with_a_fresh_optimiser(base_run, t
 
 def test_init_from_refuses_another_network(base_run, monkeypatch, tmp_path):
     base, _, _ = base_run
-    monkeypatch.setattr(train_lib, "build_task", lambda *a, **k: pytest.fail("compiled before the check"))
+    monkeypatch.setattr(train_setup, "build_task", lambda *a, **k: pytest.fail("compiled before the check"))
     with pytest.raises(ckpt_lib.ConfigError, match=r"init_from=.*model\.num_planes is 8 there and 16 here"):
         train_lib.train_and_evaluate(small_config(init_from=str(base), **{"model.num_planes": 16}), str(tmp_path))
     with pytest.raises(ckpt_lib.CheckpointError, match="checkpoint not found"):
