@@ -278,14 +278,24 @@ def validate_config(config: ml_collections.ConfigDict, *, num_devices: int | Non
     and devices, and that a real dataset's ``data.path`` exists. Unknown
     fields are already rejected by the locked ConfigDict.
     """
-    errors = []
+    errors: list[str] = []
 
     def need(cond, msg):
         if not cond:
             errors.append(msg)
 
-    m, d, o = config.model, config.data, config.optim
-    models, datasets = tuple(MODELS), tuple(pipeline.DATASETS)
+    _check_model(config, need)
+    _check_data(config.data, need)
+    _check_optim(config.optim, need)
+    _check_run(config, need, num_devices, num_processes)
+    if errors:
+        raise ConfigError("invalid config:\n  " + "\n  ".join(errors))
+
+
+def _check_model(config, need) -> None:
+    """model.* and loss.* (``need(condition, message)`` collects the messages of the failed conditions)."""
+    m = config.model
+    models = tuple(MODELS)
     need(m.name in models, f"model.name={m.name!r}: unknown model; expected one of {models}")
     need(m.plane_setup in pr.SETUPS,
          f"model.plane_setup={m.plane_setup!r}: unknown plane setup; expected one of {pr.SETUPS}")
@@ -314,6 +324,10 @@ def validate_config(config: ml_collections.ConfigDict, *, num_devices: int | Non
     need(config.loss.residual_target in RESIDUAL_TARGETS,
          f"loss.residual_target={config.loss.residual_target!r}: expected one of {RESIDUAL_TARGETS}")
 
+
+def _check_data(d, need) -> None:
+    """data.*, and a real dataset's path."""
+    datasets = tuple(pipeline.DATASETS)
     need(d.dataset in datasets, f"data.dataset={d.dataset!r}: unknown dataset; expected one of {datasets}")
     need(d.sparse in SPARSE_MODES, f"data.sparse={d.sparse!r}: expected one of {SPARSE_MODES}")
     need(d.height > 0 and d.width > 0, f"data.height/width={d.height}x{d.width}: need positive sizes")
@@ -341,17 +355,22 @@ def validate_config(config: ml_collections.ConfigDict, *, num_devices: int | Non
         need(d.sparse != "given", "data.sparse='given' needs a dataset with sparse input on disk, not synthetic")
     elif d.dataset in datasets:
         if not d.path:
-            errors.append(f"data.path is empty: {d.dataset} needs its dataset root, "
+            need(False, f"data.path is empty: {d.dataset} needs its dataset root, "
                           f"e.g. --config.data.path=/path/to/{d.dataset}")
         elif not os.path.isdir(os.path.expanduser(d.path)):
-            errors.append(f"data.path={d.path!r}: no such directory (dataset {d.dataset})")
+            need(False, f"data.path={d.path!r}: no such directory (dataset {d.dataset})")
 
+
+def _check_optim(o, need) -> None:
     need(o.lr > 0, f"optim.lr={o.lr}: need > 0")
     need(0 <= o.b1 < 1 and 0 <= o.b2 < 1, f"optim.b1={o.b1}, optim.b2={o.b2}: need values in [0, 1)")
     need(o.weight_decay >= 0, f"optim.weight_decay={o.weight_decay}: need >= 0")
     need(0 < o.decay_factor <= 1, f"optim.decay_factor={o.decay_factor}: need 0 < factor <= 1")
     need(o.decay_every_epochs >= 1, f"optim.decay_every_epochs={o.decay_every_epochs}: need >= 1")
 
+
+def _check_run(config, need, num_devices: int | None, num_processes: int | None) -> None:
+    """The run's own fields, the batch split over processes and devices, config.distributed."""
     need(config.num_epochs >= 1, f"num_epochs={config.num_epochs}: need >= 1")
     need(config.max_steps >= 0, f"max_steps={config.max_steps}: need >= 0 (0 = no limit)")
     need(config.log_every_steps >= 1, f"log_every_steps={config.log_every_steps}: need >= 1")
@@ -367,14 +386,12 @@ def validate_config(config: ml_collections.ConfigDict, *, num_devices: int | Non
     n_proc = jax.process_count() if num_processes is None else num_processes
     n_dev = jax.device_count() if num_devices is None else num_devices
     if config.batch_size < 1:
-        errors.append(f"batch_size={config.batch_size}: need >= 1")
+        need(False, f"batch_size={config.batch_size}: need >= 1")
     elif config.batch_size % n_dev or config.batch_size % n_proc:
-        errors.append(
-            f"batch_size={config.batch_size} cannot be split evenly over {n_dev} device(s) in "
-            f"{n_proc} process(es); use a multiple of {n_dev} (e.g. --config.batch_size={n_dev * max(1, config.batch_size // n_dev)})")
+        need(False, f"batch_size={config.batch_size} cannot be split evenly over {n_dev} device(s) in "
+             f"{n_proc} process(es); use a multiple of {n_dev} (e.g. --config.batch_size="
+             f"{n_dev * max(1, config.batch_size // n_dev)})")
     if config.distributed.enabled:
         dd = config.distributed
         need(dd.num_processes >= 0, f"distributed.num_processes={dd.num_processes}: need >= 0 (0 = from env)")
         need(dd.process_id >= -1, f"distributed.process_id={dd.process_id}: need >= -1 (-1 = from env)")
-    if errors:
-        raise ConfigError("invalid config:\n  " + "\n  ".join(errors))

@@ -258,6 +258,34 @@ def evaluate(cfg, checkpoint: Checkpoint | None = None, *, regression: Checkpoin
     ``name``, ``num_valid`` and the metrics in table units; None without valid gt).
     """
     say = print if verbose else (lambda *a, **k: None)
+    _check_arguments(baselines, batch_size, max_images, regression)
+    u = table_units(cfg.data, cfg.model, units)
+    ds = make_eval_dataset(cfg, max_images, holdout)
+    max_depth = float(cfg.eval_max_depth) or None
+    networks = _networks(checkpoint, regression)
+    scores = _Scores(networks, baselines, u)
+    say(f"prjax evaluate: {cfg.data.dataset}"
+        + (f" ({cfg.data.scene})" if cfg.data.dataset == "synthetic" else "")
+        + f", {len(ds)} frames, methods: {', '.join(scores.labels[m] for m in scores.methods)}")
+    every = max(1, len(ds) // 10)
+    for batch in _iter_batches(ds, batch_size, int(cfg.data.num_workers)):
+        n = scores.add_batch(batch, batch_size, max_depth)
+        if sys.stdout.isatty():
+            say(f"  {scores.n_frames}/{len(ds)} frames", end="\r")
+        elif scores.n_frames == len(ds) or scores.n_frames // every != (scores.n_frames - n) // every:
+            say(f"  {scores.n_frames}/{len(ds)} frames")
+    if scores.n_frames and all(a.count == 0 for a in scores.accs.values()):
+        raise DataError(f"none of the {scores.n_frames} {cfg.data.dataset} evaluation frames has ground truth "
+                         f"(depth > 0){' in ' + cfg.data.path if cfg.data.path else ''}: nothing to evaluate; "
+                         "for dense depth without ground truth use python -m prjax.predict")
+    results = _results(cfg, scores, u, max_depth, holdout, checkpoint, regression)
+    say(results["table"])
+    if out_dir is not None:
+        _write_results(results, absolute(out_dir), say)
+    return results
+
+
+def _check_arguments(baselines, batch_size, max_images, regression) -> None:
     unknown = [b for b in baselines if b not in BASELINE_METHODS]
     if unknown:
         raise UsageError(f"unknown baselines {unknown}; expected some of {BASELINE_METHODS}")
@@ -268,81 +296,82 @@ def evaluate(cfg, checkpoint: Checkpoint | None = None, *, regression: Checkpoin
     if regression is not None and regression.name != "regression":
         raise UsageError(f"--regression_checkpoint {regression.path} holds a {regression.name!r} model, "
                          "not the direct-regression baseline (model.name='regression')")
-    u = table_units(cfg.data, cfg.model, units)
-    ds = make_eval_dataset(cfg, max_images, holdout)
-    max_depth = float(cfg.eval_max_depth) or None
 
-    networks = []  # (method key, Checkpoint)
+
+def _networks(checkpoint, regression) -> list[tuple[str, Checkpoint]]:
+    """(method key, Checkpoint) of the networks to evaluate, in table order."""
+    networks = []
     if checkpoint is not None:
         networks.append(("prnet" if checkpoint.name == "prnet" else "regression", checkpoint))
     if regression is not None:
         networks.append(("regression" if checkpoint is None or checkpoint.name == "prnet" else "regression_2",
                          regression))
-    methods = [k for k, _ in networks] + list(baselines)
-    labels = {k: c.label for k, c in networks}
-    labels.update({k: bl.LABELS[k] for k in baselines})
-    accs = {m: metrics_lib.MetricAccumulator() for m in methods}
-    per_image: dict[str, list] = {m: [] for m in methods}
-    timer = Timer()
-    shapes = set()
-    n_frames = 0
-    say(f"prjax evaluate: {cfg.data.dataset}"
-        + (f" ({cfg.data.scene})" if cfg.data.dataset == "synthetic" else "")
-        + f", {len(ds)} frames, methods: {', '.join(labels[m] for m in methods)}")
+    return networks
 
-    def record(method, mets, names):
+
+class _Scores:
+    """The per-image metrics of every method on the frames seen so far (:meth:`add_batch`), their sums,
+    timings and (PR-Net) the sparse points beyond the model's range."""
+
+    def __init__(self, networks, baselines: Sequence[str], units: str):
+        self.networks, self.baselines, self.units = networks, tuple(baselines), units
+        self.methods = [k for k, _ in networks] + list(baselines)
+        self.labels = {k: c.label for k, c in networks}
+        self.labels.update({k: bl.LABELS[k] for k in baselines})
+        self.accs = {m: metrics_lib.MetricAccumulator() for m in self.methods}
+        self.per_image: dict[str, list] = {m: [] for m in self.methods}
+        self.beyond: dict[str, list[dict]] = {}     # PR-Net: sparse points beyond the model's range, per frame
+        self.timer = Timer()
+        self.shapes: set = set()
+        self.n_frames = 0
+
+    def record(self, method, mets, names) -> None:
         host = {k: np.asarray(v) for k, v in mets.items()}
-        accs[method].update(host)
+        self.accs[method].update(host)
         for i, name in enumerate(names):
             nv = int(host["num_valid"][i])
             row = {"name": name, "num_valid": nv}
             vals = {k: float(host[k][i]) for k in metrics_lib.METRIC_KEYS}
-            row.update(to_units(vals, u) if nv > 0 else {k: None for k in metrics_lib.METRIC_KEYS})
-            per_image[method].append(row)
+            row.update(to_units(vals, self.units) if nv > 0 else {k: None for k in metrics_lib.METRIC_KEYS})
+            self.per_image[method].append(row)
 
-    beyond: dict[str, list[dict]] = {}     # PR-Net: sparse points beyond the model's range, per frame
-
-    every = max(1, len(ds) // 10)
-    for batch in _iter_batches(ds, batch_size, int(cfg.data.num_workers)):
+    def add_batch(self, batch: dict, batch_size: int, max_depth) -> int:
+        """Score every method on one batch of frames -> the number of frames in it."""
         check_sparse_frames(batch)
         names = list(batch["name"])
         n = len(names)
-        n_frames += n
-        shapes.add(tuple(batch["rgb"].shape[1:3]))
+        self.n_frames += n
+        self.shapes.add(tuple(batch["rgb"].shape[1:3]))
         gt = jnp.asarray(batch["gt"])
-        for method, ck in networks:
+        for method, ck in self.networks:
             fn = inference_fn(ck.config.model)
             padded, _ = pipeline.pad_batch(batch, batch_size, batch["rgb"].shape[1:3])
-            out = timer.run_device(method, fn, ck.variables, jnp.asarray(padded["rgb"]),
-                                   jnp.asarray(padded["sparse"]), n_images=n)
-            record(method, metrics_lib.depth_metrics(out["depth"][:n], gt, max_depth), names)
+            out = self.timer.run_device(method, fn, ck.variables, jnp.asarray(padded["rgb"]),
+                                        jnp.asarray(padded["sparse"]), n_images=n)
+            self.record(method, metrics_lib.depth_metrics(out["depth"][:n], gt, max_depth), names)
             if "planes" in out:
                 recs = depth_lib.beyond_range(padded["sparse"][:n], np.asarray(out["planes"])[:n])
-                beyond.setdefault(method, []).extend(recs)
-                for row, br in zip(per_image[method][-n:], recs):
+                self.beyond.setdefault(method, []).extend(recs)
+                for row, br in zip(self.per_image[method][-n:], recs):
                     row["sparse_beyond_range"] = br["points"]
-        for method in baselines:
+        for method in self.baselines:
             preds = []
             for sp in batch["sparse"]:
                 t0 = time.perf_counter()
                 preds.append(bl.BASELINES[method](sp))
-                timer.add(method, time.perf_counter() - t0)
-            record(method, metrics_lib.depth_metrics(np.stack(preds), gt, max_depth), names)
-        if sys.stdout.isatty():
-            say(f"  {n_frames}/{len(ds)} frames", end="\r")
-        elif n_frames == len(ds) or n_frames // every != (n_frames - n) // every:
-            say(f"  {n_frames}/{len(ds)} frames")
+                self.timer.add(method, time.perf_counter() - t0)
+            self.record(method, metrics_lib.depth_metrics(np.stack(preds), gt, max_depth), names)
+        return n
 
-    if n_frames and all(a.count == 0 for a in accs.values()):
-        raise DataError(f"none of the {n_frames} {cfg.data.dataset} evaluation frames has ground truth "
-                         f"(depth > 0){' in ' + cfg.data.path if cfg.data.path else ''}: nothing to evaluate; "
-                         "for dense depth without ground truth use python -m prjax.predict")
+
+def _results(cfg, scores: _Scores, u: str, max_depth, holdout: float, checkpoint, regression) -> dict:
+    """The result dict (metrics.json) with its table; prints the beyond-range warnings on stderr."""
     results = {
         "dataset": cfg.data.dataset,
         "scene": cfg.data.scene if cfg.data.dataset == "synthetic" else None,
         "data_path": cfg.data.path,
-        "num_images": n_frames,
-        "image_sizes": sorted([list(s) for s in shapes]),
+        "num_images": scores.n_frames,
+        "image_sizes": sorted([list(s) for s in scores.shapes]),
         "units": u,
         "unit_names": UNIT_NAMES[u],
         "eval_max_depth": max_depth,
@@ -355,45 +384,47 @@ def evaluate(cfg, checkpoint: Checkpoint | None = None, *, regression: Checkpoin
         "config": config_to_dict(cfg),
         "methods": {},
     }
-    for m in methods:
-        si = accs[m].result()
+    for m in scores.methods:
+        si = scores.accs[m].result()
         results["methods"][m] = {
-            "label": labels[m],
+            "label": scores.labels[m],
             "aggregate": to_units(si, u),
             "aggregate_si": {k: (float(v) if math.isfinite(v) else None) for k, v in si.items()},
-            "num_images_with_gt": accs[m].count,
-            "seconds_per_image": timer.summary(m),
-            "per_image": per_image[m],
+            "num_images_with_gt": scores.accs[m].count,
+            "seconds_per_image": scores.timer.summary(m),
+            "per_image": scores.per_image[m],
         }
     notes = []
-    for m, recs in beyond.items():
+    for m, recs in scores.beyond.items():
         total = _sum_beyond(recs)
         results["methods"][m]["sparse_beyond_range"] = total
         if total["points"]:
-            notes.append(f"{labels[m]}: in {total['frames']} of {len(recs)} frames "
+            notes.append(f"{scores.labels[m]}: in {total['frames']} of {len(recs)} frames "
                          f"{depth_lib.describe_beyond_range(total)}"
                          + (" (the range of the first such frame)" if total["frames"] > 1 else ""))
     for note in notes:
         print(f"warning: {note}", file=sys.stderr, flush=True)
-    rows = [(labels[m], results["methods"][m]["aggregate"], results["methods"][m]["seconds_per_image"])
-            for m in methods]
+    rows = [(scores.labels[m], results["methods"][m]["aggregate"], results["methods"][m]["seconds_per_image"])
+            for m in scores.methods]
     table = format_table(rows, u) + "".join(f"\nnote: {note}" for note in notes)
+    shapes = scores.shapes
     head = (f"{cfg.data.dataset}{' ' + cfg.data.scene if cfg.data.dataset == 'synthetic' else ''}: "
-            f"{n_frames} frames ({', '.join('x'.join(map(str, s[::-1])) for s in sorted(shapes))} WxH), "
-            f"mean over {accs[methods[0]].count} frames with ground truth"
+            f"{scores.n_frames} frames ({', '.join('x'.join(map(str, s[::-1])) for s in sorted(shapes))} WxH), "
+            f"mean over {scores.accs[scores.methods[0]].count} frames with ground truth"
             + (f"; ground truth = {holdout:.0%} of each frame's points, held out of the input" if holdout else ""))
     results["table"] = head + "\n" + table
-    say(results["table"])
-    if out_dir is not None:
-        out = absolute(out_dir)
-        try:
-            out.mkdir(parents=True, exist_ok=True)
-            (out / "metrics.json").write_text(json.dumps(results, indent=2, default=json_default))
-            (out / "metrics.txt").write_text(results["table"] + "\n")
-        except OSError as e:
-            raise OutputError(f"cannot write the evaluation results in {out}: {e}") from e
-        say(f"wrote {out / 'metrics.json'} and {out / 'metrics.txt'}")
     return results
+
+
+def _write_results(results: dict, out: pathlib.Path, say) -> None:
+    """metrics.json and metrics.txt in ``out``."""
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "metrics.json").write_text(json.dumps(results, indent=2, default=json_default))
+        (out / "metrics.txt").write_text(results["table"] + "\n")
+    except OSError as e:
+        raise OutputError(f"cannot write the evaluation results in {out}: {e}") from e
+    say(f"wrote {out / 'metrics.json'} and {out / 'metrics.txt'}")
 
 
 def _sum_beyond(recs: list[dict]) -> dict:

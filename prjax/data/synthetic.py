@@ -533,9 +533,9 @@ def _pixel_block(prim, origin, R, K, h, w):
     return slice(v0, v1), slice(u0, u1)
 
 
-def render(scene: dict, K: np.ndarray, height: int, width: int, rng: np.random.Generator):
-    """Ray cast ``scene``: returns (rgb (H, W, 3) float32 [0, 1], depth (H, W) float32 m, 0 = none)."""
-    h, w = height, width
+def _cast_rays(scene: dict, K: np.ndarray, h: int, w: int):
+    """(world ray directions (H, W, 3), distance along them to the nearest hit, its primitive or -1) of
+    every pixel; the distance along a ray equals the depth along the camera axis."""
     origin, R = scene["origin"], scene["R"]
     u = (np.arange(w, dtype=np.float32) - K[0, 2]) / K[0, 0]
     v = (np.arange(h, dtype=np.float32) - K[1, 2]) / K[1, 1]
@@ -554,7 +554,14 @@ def render(scene: dict, K: np.ndarray, height: int, width: int, rng: np.random.G
         better = t < t_best[blk]
         np.copyto(t_best[blk], t, where=better)
         np.copyto(id_best[blk], k, where=better)
+    return D, t_best, id_best
 
+
+def render(scene: dict, K: np.ndarray, height: int, width: int, rng: np.random.Generator):
+    """Ray cast ``scene``: returns (rgb (H, W, 3) float32 [0, 1], depth (H, W) float32 m, 0 = none)."""
+    h, w = height, width
+    origin = scene["origin"]
+    D, t_best, id_best = _cast_rays(scene, K, h, w)
     n_pix = h * w
     rgb = np.zeros((n_pix, 3), np.float32)
     normal = np.zeros((n_pix, 3), np.float32)
