@@ -53,7 +53,7 @@ def readouts_fn(model_config):
         o = {k: np.asarray(v) for k, v in f(variables, rgb, sparse).items()}
         return {"pr": o["depth"], "planes": o["plane_depth"],
                 "argmax": np.asarray(pr.decode(o["plane_index"], o["residual"], o["planes"])),
-                "confidence": o["confidence"], "plane_index": o["plane_index"]}
+                "confidence": o["confidence"], "plane_index": o["plane_index"], "plane_depths": o["planes"]}
     return readouts
 
 
@@ -94,7 +94,8 @@ def evaluate_sizes(ck, root, pictures_dir):
                 panel = viz.prediction_panel(s["rgb"], s["sparse"], np.asarray(o["pr"][0]),
                                              plane_index=np.asarray(o["plane_index"][0]),
                                              confidence=np.asarray(o["confidence"][0]), gt=s["gt"],
-                                             num_planes=int(ck.config.model.num_planes))
+                                             num_planes=int(ck.config.model.num_planes),
+                                             planes=o["plane_depths"][0])
                 lin = viz.prediction_panel(s["rgb"], s["sparse"], fills["linear"], gt=s["gt"])
                 viz.save_png(pictures_dir / f"nyu{i}_{w}x{h}_prjax.png", panel)
                 viz.save_png(pictures_dir / f"nyu{i}_{w}x{h}_linear.png", lin)

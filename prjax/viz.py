@@ -30,7 +30,10 @@ __all__ = [
     "colorize_depth",
     "colorize_error",
     "colorize_planes",
+    "colour_bar",
+    "depth_range",
     "draw_sparse",
+    "error_range",
     "panel_tiles",
     "plot_curves",
     "prediction_panel",
@@ -41,6 +44,7 @@ __all__ = [
 ]
 
 PNG16_SCALE = 256.0
+PANEL_BACKGROUND = 110   # grey grid lines and empty cells of a panel: black "no data" pixels stay inside their tile
 
 
 # ----------------------------------------------------------------------------- helpers
@@ -249,6 +253,7 @@ def panel_tiles(
     gt=None,
     *,
     num_planes: int | None = None,
+    planes=None,
     vmin: float | None = None,
     vmax: float | None = None,
     cmap: str = "jet",
@@ -258,6 +263,11 @@ def panel_tiles(
     Always: "RGB", "sparse", "prediction". Then "planes" if ``plane_index`` is
     given, "confidence" if ``confidence`` is given, and "ground truth" and
     "|error|" (on valid ground truth only) if ``gt`` is given.
+
+    Every depth-like tile (sparse, prediction, planes, ground truth) uses the one colour map
+    ``cmap`` on the one range :func:`depth_range` (near and far get the same colours in all of them).
+    The planes tile shows the depth of each pixel's plane when the plane depths ``planes`` ((D,) or
+    (1, D), metres) are given, else the plane index on the same map (index 0 = the nearest plane).
     """
     img = _as_rgb_uint8(rgb)
     h, w = img.shape[:2]
@@ -267,22 +277,14 @@ def panel_tiles(
     for name, a in (("sparse", s), ("pred_depth", p), ("gt", g)):
         if a is not None and a.shape != (h, w):
             raise ValueError(f"{name} is {a.shape}, rgb is {(h, w)}")
-    # One depth scale for every depth tile: ground truth if any, else sparse + prediction.
-    ref = g if g is not None and _valid_depth(g).any() else np.concatenate([s.ravel(), p.ravel()])
-    ref_valid = _valid_depth(ref)
-    vmin, vmax = _range(ref, ref_valid, vmin, vmax)
-
+    vmin, vmax = depth_range(s, p, g, vmin, vmax)
     tiles = [
         ("RGB", img),
         ("sparse", draw_sparse(img, s, vmin=vmin, vmax=vmax, cmap=cmap)),
         ("prediction", colorize_depth(p, vmin, vmax, cmap)),
     ]
     if plane_index is not None:
-        pi = _as_map(plane_index, "plane_index")
-        if pi.shape != (h, w):
-            raise ValueError(f"plane_index is {pi.shape}, rgb is {(h, w)}")
-        n = int(num_planes) if num_planes is not None else int(np.nanmax(pi)) + 1
-        tiles.append(("planes", colorize_planes(pi, max(n, 1))))
+        tiles.append(("planes", _planes_tile(plane_index, (h, w), num_planes, planes, vmin, vmax, cmap)))
     if confidence is not None:
         c = _as_map(confidence, "confidence")
         if c.shape != (h, w):
@@ -295,12 +297,75 @@ def panel_tiles(
         if valid.any():
             rmse = float(np.sqrt(np.mean((p[valid] - g[valid]) ** 2)))
             label = f"|error| rmse {rmse:.3f} m"
-        tiles.append((label, colorize_error(p, g)))
+        tiles.append((label, colorize_error(p, g, vmax=error_range(p, g))))
     return [(name, _label(t, name)) for name, t in tiles]
 
 
-def tile_images(images: Sequence[np.ndarray], ncols: int, pad: int = 2) -> np.ndarray:
-    """Grid of equally sized (H, W, 3) uint8 images, row-major, ``pad`` black pixels apart."""
+def depth_range(sparse, pred, gt=None, vmin: float | None = None, vmax: float | None = None) -> tuple[float, float]:
+    """The one depth range (m) of a panel's depth tiles: of the ground truth if it has valid pixels, else of
+    the sparse points and the prediction; ``vmin`` / ``vmax`` override either end."""
+    s = _as_map(sparse, "sparse").astype(np.float32)
+    p = _as_map(pred, "pred").astype(np.float32)
+    g = None if gt is None else _as_map(gt, "gt").astype(np.float32)
+    ref = g if g is not None and _valid_depth(g).any() else np.concatenate([s.ravel(), p.ravel()])
+    return _range(ref, _valid_depth(ref), vmin, vmax)
+
+
+def error_range(pred, gt) -> float:
+    """The top of the |error| colour scale (m): the 99th percentile of the error on valid ground truth (as
+    :func:`colorize_error`'s default), 1 without any."""
+    p = _as_map(pred, "pred").astype(np.float32)
+    g = _as_map(gt, "gt").astype(np.float32)
+    valid = _valid_depth(g) & np.isfinite(p)
+    vmax = float(np.percentile(np.abs(p - g)[valid], 99)) if valid.any() else 1.0
+    return vmax if vmax > 0 else 1.0
+
+
+def _planes_tile(plane_index, hw, num_planes, planes, vmin: float, vmax: float, cmap: str) -> np.ndarray:
+    """The planes tile: each pixel's plane depth on the panel's depth scale (``planes`` given), else its
+    plane index on the same colour map, nearest plane first (never the reversed map)."""
+    pi = _as_map(plane_index, "plane_index")
+    if pi.shape != hw:
+        raise ValueError(f"plane_index is {pi.shape}, rgb is {hw}")
+    if planes is not None:
+        depths = np.asarray(planes, np.float32).reshape(-1)
+        idx = np.where(np.isfinite(pi), pi, -1).astype(np.int64)
+        inside = (idx >= 0) & (idx < depths.size)
+        d = np.where(inside, depths[np.clip(idx, 0, depths.size - 1)], 0.0)
+        return colorize_depth(d, vmin, vmax, cmap)
+    n = int(num_planes) if num_planes is not None else int(np.nanmax(pi)) + 1
+    return colorize_planes(pi, max(n, 1), cmap=cmap, reverse=False)
+
+
+def colour_bar(width: int, height: int, vmin: float, vmax: float, cmap: str, label: str,
+               unit: str = "m", background: int = PANEL_BACKGROUND) -> np.ndarray:
+    """A colour bar (height, width, 3) uint8 on ``background``: a line of text - ``vmin`` at the left,
+    ``label [unit]`` in the middle, ``vmax`` at the right - over a strip of ``cmap`` from ``vmin`` (left) to
+    ``vmax`` (right). Text that does not fit the width is left out (the middle first)."""
+    width, height = max(1, int(width)), max(2, int(height))
+    bar = np.full((height, width, 3), background, np.uint8)
+    strip = max(1, height // 3)
+    lut = _lut(cmap)
+    t = np.linspace(0.0, 1.0, width)
+    bar[height - strip:] = lut[np.round(t * (len(lut) - 1)).astype(np.int64)][None]
+    font, scale = cv2.FONT_HERSHEY_SIMPLEX, max(0.3, min(0.6, (height - strip - 3) / 22.0))
+    name = f"{label} [{unit}]" if unit else label
+    texts = [(f"{vmin:.3g}", "left"), (f"{vmax:.3g}", "right"), (name, "centre")]
+    sizes = [cv2.getTextSize(txt, font, scale, 1)[0] for txt, _ in texts]
+    if sizes[0][0] + sizes[1][0] + sizes[2][0] + 16 > width:
+        texts, sizes = texts[:2], sizes[:2]
+    if sizes[0][0] + sizes[1][0] + 8 > width:
+        texts, sizes = [], []
+    y = (height - strip + max([h for _, h in sizes], default=0)) // 2
+    for (txt, where), (tw, _) in zip(texts, sizes):
+        x = {"left": 2, "right": width - tw - 2, "centre": (width - tw) // 2}[where]
+        cv2.putText(bar, txt, (x, y), font, scale, (255, 255, 255), 1, cv2.LINE_AA)
+    return bar
+
+
+def tile_images(images: Sequence[np.ndarray], ncols: int, pad: int = 2, background: int = 0) -> np.ndarray:
+    """Grid of equally sized (H, W, 3) uint8 images, row-major, ``pad`` pixels apart, on ``background``
+    (the grey level of the padding and of the empty cells)."""
     if not images:
         raise ValueError("no images to tile")
     h, w = images[0].shape[:2]
@@ -309,7 +374,7 @@ def tile_images(images: Sequence[np.ndarray], ncols: int, pad: int = 2) -> np.nd
             raise ValueError(f"tiles must all be ({h}, {w}, 3) uint8, got {im.shape} {im.dtype}")
     ncols = max(1, min(int(ncols), len(images)))
     nrows = math.ceil(len(images) / ncols)
-    out = np.zeros((nrows * h + (nrows - 1) * pad, ncols * w + (ncols - 1) * pad, 3), np.uint8)
+    out = np.full((nrows * h + (nrows - 1) * pad, ncols * w + (ncols - 1) * pad, 3), background, np.uint8)
     for k, im in enumerate(images):
         r, c = divmod(k, ncols)
         out[r * (h + pad) : r * (h + pad) + h, c * (w + pad) : c * (w + pad) + w] = im
@@ -325,32 +390,58 @@ def prediction_panel(
     gt=None,
     *,
     num_planes: int | None = None,
+    planes=None,
     ncols: int | None = None,
     vmin: float | None = None,
     vmax: float | None = None,
     cmap: str = "jet",
     pad: int = 2,
 ) -> np.ndarray:
-    """One uint8 RGB picture of a prediction: labelled tiles on a grid.
+    """One uint8 RGB picture of a prediction: labelled tiles on a grid, colour bars below.
 
     Tiles (see :func:`panel_tiles`): RGB, sparse points, predicted depth, then the
     plane-index map, the confidence map, the ground truth and the error map
-    when given. All depth tiles share one colour scale. ``ncols`` defaults to 1
-    for wide frames (W >= 2H, e.g. KITTI 1216x352) and 3 otherwise; tiles are
-    ``pad`` pixels apart, so the panel is ``rows*H + (rows-1)*pad`` by
-    ``ncols*W + (ncols-1)*pad``.
+    when given. All depth tiles share one colour map and one range, shown by the
+    "depth" colour bar in metres (the error and confidence tiles get their own bars).
+    ``ncols`` defaults to 1 for wide frames (W >= 2H, e.g. KITTI 1216x352) and 3
+    otherwise; tiles are ``pad`` pixels apart on a grey background, so the grid is
+    ``rows*H + (rows-1)*pad`` by ``ncols*W + (ncols-1)*pad``, and the bars add
+    ``pad + bar height`` (:func:`panel_bar_height`) below it.
 
     Inputs are one frame: rgb (H, W, 3) uint8 or float in [0, 1]; the maps
-    (H, W) or (H, W, 1).
+    (H, W) or (H, W, 1); ``planes`` the frame's plane depths (D,) in metres.
     """
     tiles = panel_tiles(
         rgb, sparse, pred_depth, plane_index, confidence, gt,
-        num_planes=num_planes, vmin=vmin, vmax=vmax, cmap=cmap,
+        num_planes=num_planes, planes=planes, vmin=vmin, vmax=vmax, cmap=cmap,
     )
     h, w = tiles[0][1].shape[:2]
     if ncols is None:
         ncols = 1 if w >= 2 * h else 3
-    return tile_images([t for _, t in tiles], ncols, pad)
+    grid = tile_images([t for _, t in tiles], ncols, pad, background=PANEL_BACKGROUND)
+    bars = [("depth", *depth_range(sparse, pred_depth, gt, vmin, vmax), cmap, "m")]
+    if gt is not None:
+        bars.append(("|error|", 0.0, error_range(pred_depth, gt), "viridis", "m"))
+    if confidence is not None:
+        bars.append(("confidence", 0.0, 1.0, "inferno", ""))
+    return np.concatenate([grid, _bar_row(bars, grid.shape[1], panel_bar_height(h), pad)], axis=0)
+
+
+def panel_bar_height(tile_height: int) -> int:
+    """Height of the colour bars under a panel of tiles ``tile_height`` high."""
+    return int(max(15, min(30, round(tile_height / 7))))
+
+
+def _bar_row(bars, width: int, height: int, pad: int) -> np.ndarray:
+    """``pad`` grey rows, then the colour bars side by side across ``width``, ``pad`` grey pixels apart."""
+    n = len(bars)
+    bw = (width - (n - 1) * pad) // n
+    row = np.full((pad + height, width, 3), PANEL_BACKGROUND, np.uint8)
+    for k, (label, lo, hi, cmap, unit) in enumerate(bars):
+        x0 = k * (bw + pad)
+        row[pad:, x0:x0 + (bw if k < n - 1 else width - x0)] = colour_bar(
+            bw if k < n - 1 else width - x0, height, lo, hi, cmap, label, unit, PANEL_BACKGROUND)
+    return row
 
 
 # ----------------------------------------------------------------------------- files

@@ -88,27 +88,75 @@ def test_draw_sparse():
 def test_prediction_panel_tiles():
     rgb, sparse, pred, planes, conf, gt = _frame()
     pad = 2
+    bar = pad + viz.panel_bar_height(H)                    # the colour bars under the grid
     full = viz.prediction_panel(rgb, sparse, pred, planes, conf, gt, num_planes=16, ncols=3)
     assert full.dtype == np.uint8 and full.ndim == 3
     tiles = viz.panel_tiles(rgb, sparse, pred, planes, conf, gt, num_planes=16)
     assert [t[0] for t in tiles][:5] == ["RGB", "sparse", "prediction", "planes", "confidence"]
     assert len(tiles) == 7  # + ground truth + error
-    assert full.shape == (3 * H + 2 * pad, 3 * W + 2 * pad, 3)
+    assert full.shape == (3 * H + 2 * pad + bar, 3 * W + 2 * pad, 3)
     no_gt = viz.panel_tiles(rgb, sparse, pred, planes, conf)
     assert len(no_gt) == 5
     p = viz.prediction_panel(rgb, sparse, pred, planes, conf, ncols=5)
-    assert p.shape == (H, 5 * W + 4 * pad, 3)
+    assert p.shape == (H + bar, 5 * W + 4 * pad, 3)
     p = viz.prediction_panel((rgb * 255).astype(np.uint8), sparse, pred)
-    assert p.shape == (H, 3 * W + 2 * pad, 3)
+    assert p.shape == (H + bar, 3 * W + 2 * pad, 3)
     assert len(viz.panel_tiles(rgb, sparse, pred, gt=gt)) == 5
     # Wide frames (KITTI-like) stack vertically by default.
     wide = np.zeros((10, 40, 3), np.uint8)
     s = np.zeros((10, 40), np.float32)
     s[5, 5] = 3.0
     p = viz.prediction_panel(wide, s, np.full((10, 40), 3.0, np.float32), gt=s)
-    assert p.shape == (5 * 10 + 4 * pad, 40, 3)
+    assert p.shape == (5 * 10 + 4 * pad + pad + viz.panel_bar_height(10), 40, 3)
     with pytest.raises(ValueError):
         viz.prediction_panel(rgb, sparse[:5], pred)
+
+
+def _tile(panel, k, ncols=3, pad=2):
+    r, c = divmod(k, ncols)
+    return panel[r * (H + pad):r * (H + pad) + H, c * (W + pad):c * (W + pad) + W]
+
+
+def test_every_depth_tile_uses_one_colour_map_near_and_far_alike():
+    """The issue-23 pictures: the planes tile coloured near and far the opposite way from the prediction and
+    the ground truth. Now every depth-like tile maps one depth to one colour (jet, the panel's range)."""
+    rgb, sparse, pred, _, conf, gt = _frame()
+    plane_depths = np.linspace(1.0, 9.0, 16).astype(np.float32)
+    index = np.abs(pred - plane_depths).argmin(-1)[..., None]         # each pixel's nearest plane
+    tiles = dict(viz.panel_tiles(rgb, sparse, pred, index, conf, gt, num_planes=16, planes=plane_depths))
+    vmin, vmax = viz.depth_range(sparse, pred, gt)
+    want = viz.colorize_depth(plane_depths[index[..., 0]], vmin, vmax)
+    rows = slice(12, None)                                           # below the label
+    np.testing.assert_array_equal(tiles["planes"][rows], want[rows])
+    same = viz.colorize_depth(pred, vmin, vmax)
+    np.testing.assert_array_equal(tiles["prediction"][rows], same[rows])
+    # without the plane depths: by index on the same map, the nearest plane at the near end
+    t = dict(viz.panel_tiles(rgb, sparse, pred, index, conf, gt, num_planes=16))["planes"]
+    near, far = viz.colorize_depth(np.array([[1.0, 2.0]]), 1.0, 2.0)[0]
+    lut = viz.colorize_planes(np.arange(16)[None], 16, reverse=False)[0]
+    assert (lut[0] == near).all() and (lut[-1] == far).all()
+    ys, xs = np.nonzero(index[rows, :, 0] == 0)
+    assert ys.size and (t[rows][ys, xs] == near).all()
+
+
+def test_panel_has_a_depth_colour_bar_in_metres_and_a_grey_grid():
+    rgb, sparse, pred, planes, conf, gt = _frame()
+    panel = viz.prediction_panel(rgb, sparse, pred, planes, conf, gt, num_planes=16)
+    grid_h = 3 * H + 2 * 2
+    assert (panel[H:H + 2, :] == viz.PANEL_BACKGROUND).all()           # padding between rows
+    assert (_tile(panel, 8) == viz.PANEL_BACKGROUND).all()              # the empty cell of the last row
+    bars = panel[grid_h + 2:]
+    strip = bars[-1]                                                    # the bottom row: the colour strips
+    third = (panel.shape[1] - 4) // 3
+    np.testing.assert_array_equal(strip[:third], viz.colour_bar(third, bars.shape[0], 0, 1, "jet", "depth")[-1])
+    # the depth bar's ends are the panel's depth range, near on the left, with the same colours as the tiles
+    vmin, vmax = viz.depth_range(sparse, pred, gt)
+    ends = viz.colorize_depth(np.array([[vmin, vmax]]), vmin, vmax)[0]
+    assert (strip[0] == ends[0]).all() and (strip[third - 1] == ends[1]).all()
+    bar = viz.colour_bar(300, 30, 0.5, 9.87, "jet", "depth")
+    text = bar[:20]
+    assert (text == 255).all(axis=-1).any()                             # numbers written
+    assert viz.colour_bar(8, 30, 0.5, 9.87, "jet", "depth")[:20].max() == viz.PANEL_BACKGROUND   # no room: no text
 
 
 def test_save_png(tmp_path):

@@ -172,7 +172,8 @@ def _predict_frame(ck, fn, seen, frame, s, st, name, out, begin, *, is_pr, kitti
                 s["rgb"], s["sparse"], depth,
                 plane_index=np.asarray(res["plane_index"][0]) if is_pr else None,
                 confidence=np.asarray(res["confidence"][0]) if is_pr else None,
-                gt=gt, num_planes=int(ck.config.model.num_planes) if is_pr else None)
+                gt=gt, num_planes=int(ck.config.model.num_planes) if is_pr else None,
+                planes=np.asarray(res["planes"][0]) if is_pr else None)
             begin(f"{name}_panel.png")
             viz.save_png(out / f"{name}_panel.png", panel, text=PNG_MARK)
     say(_frame_line(rec, name, min_confidence, holdout))

@@ -133,13 +133,13 @@ def _enlarge(a, k: int):
 
 
 def _panel(frame: dict, pred, plane_index=None, confidence=None, num_planes=None, tile_width: int = 192,
-           max_width: int = 620) -> np.ndarray:
+           max_width: int = 620, planes=None) -> np.ndarray:
 
     k = max(1, tile_width // int(np.shape(frame["rgb"])[1]))
     panel = viz.prediction_panel(
         _enlarge(frame["rgb"], k), _enlarge(frame["sparse"], k), _enlarge(pred, k),
         plane_index=_enlarge(plane_index, k), confidence=_enlarge(confidence, k), gt=_enlarge(frame["gt"], k),
-        num_planes=num_planes)
+        num_planes=num_planes, planes=planes)
     return _upscale(panel, max_width) if panel.shape[1] > max_width else panel
 
 
@@ -152,7 +152,8 @@ def save_sample_panel(ck, frame: dict, path, max_width: int = 620) -> pathlib.Pa
     panel = _panel(frame, np.asarray(out["depth"][0]),
                    plane_index=np.asarray(out["plane_index"][0]) if pr else None,
                    confidence=np.asarray(out["confidence"][0]) if pr else None,
-                   num_planes=int(ck.config.model.num_planes) if pr else None, max_width=max_width)
+                   num_planes=int(ck.config.model.num_planes) if pr else None, max_width=max_width,
+                   planes=np.asarray(out["planes"][0]) if pr else None)
     return viz.save_png(path, panel)
 
 

@@ -41,7 +41,8 @@ def save_val_pictures(path, pictures: dict, num_planes: int | None):
             pictures["rgb"][i], pictures["sparse"][i], pictures["depth"][i],
             plane_index=pictures["plane_index"][i] if "plane_index" in pictures else None,
             confidence=pictures["confidence"][i] if "confidence" in pictures else None,
-            gt=pictures["gt"][i], num_planes=num_planes))
+            gt=pictures["gt"][i], num_planes=num_planes,
+            planes=pictures["planes"][i] if "planes" in pictures else None))
     w = max(p.shape[1] for p in panels)
     panels = [np.pad(p, ((0, 0), (0, w - p.shape[1]), (0, 0))) for p in panels]
     return viz.save_png(path, viz.tile_images(panels, ncols=1, pad=6))

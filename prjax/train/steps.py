@@ -150,4 +150,5 @@ def eval_step(state: TrainState, batch, *, model_config, max_depth=None):
     if "plane_index" in outputs:
         extra["plane_index"] = outputs["plane_index"]
         extra["confidence"] = outputs["confidence"]
+        extra["planes"] = outputs["planes"]          # the plane depths, for the planes tile of the pictures
     return per_image, extra
