@@ -1,9 +1,9 @@
 """prjax/evaluate.py and evaluate.py: metrics table + JSON on a tiny trained checkpoint, determinism,
 checkpoint resolution, baselines on the real NYU / KITTI frames, the regression row, bad input.
 
-Compile budget: the session fixture ``tiny_workdir`` trains PR-Net for 2 steps at 64x64
-(train step + eval step compiled by prjax.train); every test here then shares one
-compilation of the eval forward pass (64x64, batch 1; ``prjax.evaluate.inference_fn`` is
+Compile budget: the session fixture ``tiny_workdir`` trains PR-Net for 2 steps at 32x48
+(the train and eval steps of tests/test_train.py's reference run); every test here then shares one
+compilation of the eval forward pass (32x48, batch 1; ``prjax.evaluate.inference_fn`` is
 cached per model config). The regression row adds one small compile. The fixture is also
 used by tests/test_predict.py and tests/test_export.py (one training run per session).
 """
@@ -17,7 +17,7 @@ import sys
 import numpy as np
 import pytest
 
-from conftest import tiny_config, call_main
+from conftest import TINY_H, TINY_W, call_main, tiny_config
 
 from prjax import checkpoint as ckpt_lib
 from prjax import evaluate as ev
@@ -62,8 +62,6 @@ def test_metrics_table_and_json(tiny_workdir, tmp_path, capsys):
     assert res["methods"]["prnet"]["aggregate"]["rmse"] == pytest.approx(val["rmse"], rel=1e-4)
     assert res["methods"]["mean_sparse"]["aggregate"]["rmse"] == pytest.approx(
         val["baseline_mean_sparse_rmse"], rel=1e-4)
-    with capsys.disabled():
-        print("\n" + res["table"])
 
 
 @pytest.mark.slow
@@ -80,7 +78,7 @@ def test_explicit_config_and_which_latest(tiny_workdir, tmp_path, capsys):
     # the shipped config has the same model settings as the run (only data sizes differ)
     code, stdout, err = run_main(["--checkpoint", str(tiny_workdir), "--which", "latest",
                                   "--config", str(REPO / "configs" / "synthetic_tiny.py"),
-                                  "--config.data.height=64", "--config.data.width=64",
+                                  "--config.data.height=32", "--config.data.width=48",
                                   "--config.data.val_size=2", "--out", str(tmp_path), "--quiet"], capsys)
     assert code == 0, err
     res = json.loads((tmp_path / "metrics.json").read_text())
@@ -109,8 +107,8 @@ def test_regression_checkpoint_row(tiny_workdir, tmp_path, capsys):
     cfg = tiny_config()
     cfg.model.name = "regression"
     net = model_lib.build_model(cfg.model)
-    shapes = jax.eval_shape(lambda: net.init(jax.random.PRNGKey(0), jnp.zeros((1, 64, 64, 3)),
-                                             jnp.zeros((1, 64, 64, 1)), None, train=False))
+    shapes = jax.eval_shape(lambda: net.init(jax.random.PRNGKey(0), jnp.zeros((1, TINY_H, TINY_W, 3)),
+                                             jnp.zeros((1, TINY_H, TINY_W, 1)), None, train=False))
     rng = np.random.default_rng(0)
     variables = jax.tree.map(lambda s: (0.02 * rng.standard_normal(s.shape)).astype(np.float32), shapes)
     variables["batch_stats"] = jax.tree.map(np.abs, variables["batch_stats"])
@@ -164,8 +162,6 @@ def test_baselines_on_real_frames(realdata, tmp_path, capsys, dataset, sub, n, u
         rmse = res["methods"][m]["aggregate_si"]["rmse"]
         assert math.isfinite(rmse)
         assert rmse < 0.6 * const, (m, rmse, const)      # NYU classical: 0.66 m vs 1.27 m
-    with capsys.disabled():
-        print(f"\n{dataset}: constant (gt mean) RMSE {const:.3f} m\n{res['table']}")
 
 
 # ------------------------------------------------------------------ bad input: message + exit 2

@@ -1,7 +1,7 @@
 """prjax/export.py: jax.export round trip (symbolic batch, weights as an argument), reloaded in a
 fresh process without the model code, equal to model.apply; CLI errors.
 
-Compile budget: the reference is the session's cached 64x64 batch-1 forward pass
+Compile budget: the reference is the session's cached 32x48 batch-1 forward pass
 (prjax.model.inference_fn, shared with tests/test_evaluate.py); the reloaded function
 compiles once in the subprocess (at batch 3, to exercise the symbolic batch).
 """
@@ -19,7 +19,7 @@ from prjax import checkpoint as ckpt_lib
 from prjax import export as export_lib
 from prjax.model import inference_fn
 from prjax.tools import export as export_cli
-from conftest import TINY, call_main
+from conftest import TINY_H, TINY_W, call_main
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 
@@ -42,19 +42,19 @@ def inputs(b, h, w, seed=0):
 def test_export_round_trip_without_model_code(tiny_workdir, tmp_path, capsys):
     pytest.importorskip("flatbuffers", reason="jax.export serialisation needs the 'flatbuffers' package")
     path = tmp_path / "model.jaxexport"
-    code, stdout, err = run_main(["--checkpoint", tiny_workdir, "--out", path, "--height", TINY,
-                                  "--width", TINY], capsys)
+    code, stdout, err = run_main(["--checkpoint", tiny_workdir, "--out", path, "--height", TINY_H,
+                                  "--width", TINY_W], capsys)
     assert code == 0, err
     assert "batch symbolic" in stdout
     with zipfile.ZipFile(path) as z:
         assert sorted(z.namelist()) == ["exported.bin", "metadata.json", "weights.npz"]
         meta = json.loads(z.read("metadata.json"))
-    assert meta["format"] == "prjax-jaxexport" and meta["height"] == meta["width"] == TINY
+    assert meta["format"] == "prjax-jaxexport" and (meta["height"], meta["width"]) == (TINY_H, TINY_W)
     assert meta["num_planes"] == 8 and meta["plane_setup"] == "UR" and meta["model"] == "prnet"
     assert meta["config"]["model"]["num_planes"] == 8 and meta["step"] == 2
-    assert meta["inputs"]["rgb"][:4] == ["b", TINY, TINY, 3]
+    assert meta["inputs"]["rgb"][:4] == ["b", TINY_H, TINY_W, 3]
 
-    rgb, sparse = inputs(3, TINY, TINY)
+    rgb, sparse = inputs(3, TINY_H, TINY_W)
     np.save(tmp_path / "rgb.npy", rgb)
     np.save(tmp_path / "sparse.npy", sparse)
     script = textwrap.dedent(f"""
@@ -86,7 +86,7 @@ def test_export_round_trip_without_model_code(tiny_workdir, tmp_path, capsys):
     fn = inference_fn(ck.config.model)
     ref = [fn(ck.variables, rgb[i:i + 1], sparse[i:i + 1]) for i in range(3)]
     depth = np.load(tmp_path / "depth.npy")
-    assert depth.shape == (3, TINY, TINY, 1)
+    assert depth.shape == (3, TINY_H, TINY_W, 1)
     np.testing.assert_allclose(depth, np.concatenate([np.asarray(o["depth"]) for o in ref]), rtol=1e-4, atol=1e-4)
     np.testing.assert_allclose(np.load(tmp_path / "planes.npy"),
                                np.concatenate([np.asarray(o["planes"]) for o in ref]), rtol=1e-6)

@@ -25,11 +25,18 @@ def net():
     rgb = rng.random((1, H, W, 3)).astype(np.float32)
     sparse = np.where(rng.random((1, H, W, 1)) < 0.05, rng.uniform(1.0, 6.0, (1, H, W, 1)), 0).astype(np.float32)
     planes = model_lib.planes_for(sparse, mc)
-    variables = model.init(jax.random.PRNGKey(0), rgb, sparse, planes, train=False)
+    # compiled: un-jitted, flax's init runs the network op by op (one small compile per op and shape)
+    variables = jax.jit(lambda key: model.init(key, rgb, sparse, planes, train=False))(jax.random.PRNGKey(0))
     # perturb the zero-initialised heads so that the network is not just its prior
     variables = jax.tree.map(lambda x: x + 0.01 * np.asarray(rng.standard_normal(np.shape(x)), np.float32)
                              if np.ndim(x) else x, variables)
     return mc, model, variables, rgb, sparse
+
+
+def _forward(model, mc, variables, rgb, sparse, prior_dense=None):
+    """model_lib.forward, jit-compiled (the reference the inference settings are checked against)."""
+    return jax.jit(lambda v, r, s, d: model_lib.forward(model, mc, v, r, s, prior_dense=d))(
+        variables, rgb, sparse, prior_dense)
 
 
 def _with(mc, **fields):
@@ -67,7 +74,7 @@ def test_linear_prior_fill_equals_forward_with_the_linear_interpolation(net):
     mc, model, variables, rgb, sparse = net
     got = model_lib.inference_fn(_with(mc, prior_fill="linear"))(variables, rgb, sparse)
     dense = linear_fill(sparse[0])[None]
-    ref = model_lib.forward(model, mc, variables, rgb, sparse, prior_dense=dense)
+    ref = _forward(model, mc, variables, rgb, sparse, prior_dense=dense)
     np.testing.assert_allclose(np.asarray(got["depth"]), np.asarray(ref["depth"]), rtol=1e-5, atol=1e-5)
     pushpull = model_lib.inference_fn(mc)(variables, rgb, sparse)
     assert np.abs(np.asarray(pushpull["depth"]) - np.asarray(got["depth"])).max() > 1e-3   # the fill matters
@@ -79,7 +86,7 @@ def test_max_side_runs_the_network_at_the_working_size(net):
     assert {k: np.shape(v) for k, v in got.items() if k != "planes"} == {
         "depth": (1, H, W, 1), "plane_index": (1, H, W, 1), "confidence": (1, H, W, 1)}
     small_rgb, small_sparse = model_lib.resize_inputs(rgb, sparse, (16, 24))
-    ref = model_lib.forward(model, mc, variables, small_rgb, small_sparse)
+    ref = _forward(model, mc, variables, small_rgb, small_sparse)
     up = cv2.resize(np.asarray(ref["depth"])[0, ..., 0], (W, H), interpolation=cv2.INTER_LINEAR)
     np.testing.assert_allclose(np.asarray(got["depth"])[0, ..., 0], up, rtol=1e-5, atol=1e-5)
     assert set(np.unique(got["plane_index"])) <= set(np.unique(np.asarray(ref["plane_index"])))

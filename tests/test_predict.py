@@ -1,10 +1,10 @@
 """prjax/predict.py: dense depth for the user's own frames (real NYU and KITTI frames), the KITTI
 submission layout, and bad input (message + exit 2, never a trace).
 
-Compile budget: the network runs at one size only, 228x304 (NYU's evaluation crop; the
-KITTI frames are cut to a 304x228 bottom-centre window of the 1216x352 crop), so the
-forward pass compiles once for this file. The checkpoint is the session's tiny run
-(tests/test_evaluate.py).
+Compile budget: the network runs at two sizes, 228x304 for the real frames (NYU's evaluation crop;
+the KITTI frames are cut to a 304x228 bottom-centre window of the 1216x352 crop) and 32x48 for the
+hand-made ones (the tiny checkpoint's frame size, compiled already by tests/test_evaluate.py). The
+checkpoint is the session's tiny run (tests/conftest.py).
 """
 import json
 import math
@@ -112,8 +112,6 @@ def test_predict_real_nyu_and_kitti_frames(tiny_workdir, nyu_frames, kitti_frame
         assert set(f["baselines"]) == {"linear", "classical", "nearest", "mean_sparse"}
         assert f["baselines"]["linear"]["rmse"] < f["baselines"]["mean_sparse"]["rmse"]
     assert "linear interpolation: RMSE" in stdout
-    with capsys.disabled():
-        print("\n" + stdout)
 
     out = tmp_path / "kitti"
     code, stdout, err = run_main(["--checkpoint", tiny_workdir, "--rgb", kitti_frames / "image",
@@ -123,8 +121,6 @@ def test_predict_real_nyu_and_kitti_frames(tiny_workdir, nyu_frames, kitti_frame
     stems = sorted(p.stem for p in (kitti_frames / "image").glob("*.png"))
     rec = check_outputs(out, stems, kitti_frames / "velodyne_raw")
     assert "compiled" not in stdout          # same frame size as the NYU run: no second compile
-    with capsys.disabled():
-        print(stdout)
 
     # a single frame given as files, with a millimetre-style depth scale on the way in
     one = tmp_path / "one"
@@ -154,8 +150,8 @@ def test_kitti_submission_layout(tiny_workdir, kitti_frames, tmp_path, capsys):
 @pytest.fixture()
 def small_frame(tmp_path):
     root = tmp_path / "in"
-    write_rgb(root / "rgb.png", np.full((40, 50, 3), 0.5, np.float32))
-    sp = np.zeros((40, 50), np.float32)
+    write_rgb(root / "rgb.png", np.full((32, 48, 3), 0.5, np.float32))
+    sp = np.zeros((32, 48), np.float32)
     sp[::7, ::7] = 2.0
     write_png16(root / "sparse.png", sp)
     return root
@@ -178,9 +174,9 @@ def test_nonpositive_depth_is_reported(tiny_workdir, small_frame, tmp_path, caps
     code, stdout, err = run_main(["--checkpoint", tiny_workdir, "--rgb", small_frame / "rgb.png",
                                   "--sparse", small_frame / "sparse.png", "--out", out], capsys)
     assert code == 0, err
-    assert "50 pixel(s) have predicted depth <= 0" in stdout + err
+    assert "48 pixel(s) have predicted depth <= 0" in stdout + err
     rec = json.loads((out / "predictions.json").read_text())["frames"][0]
-    assert rec["nonpositive_pixels"] == 50
+    assert rec["nonpositive_pixels"] == 48
     png = cv2.imread(str(out / "rgb.png"), cv2.IMREAD_UNCHANGED)
     assert (png[0] == 0).all() and (png[1:] > 0).all()          # 0 = invalid in the KITTI format
 
@@ -218,17 +214,17 @@ def test_bad_input_messages(small_frame, tmp_path, capsys):
 def test_bad_frames_with_a_checkpoint(tiny_workdir, small_frame, tmp_path, capsys):
     out = tmp_path / "o"
     # RGB and sparse of different sizes
-    write_png16(small_frame / "sparse_small.png", np.ones((30, 50)))
+    write_png16(small_frame / "sparse_small.png", np.ones((30, 48)))
     code, _, err = run_main(["--checkpoint", tiny_workdir, "--rgb", small_frame / "rgb.png",
                              "--sparse", small_frame / "sparse_small.png", "--out", out], capsys)
     assert code == 2 and "sparse_small.png" in err and "size" in err
     # an all-zero sparse map
-    write_png16(small_frame / "zero.png", np.zeros((40, 50)))
+    write_png16(small_frame / "zero.png", np.zeros((32, 48)))
     code, _, err = run_main(["--checkpoint", tiny_workdir, "--rgb", small_frame / "rgb.png",
                              "--sparse", small_frame / "zero.png", "--out", out], capsys)
     assert code == 2 and "no valid (> 0) point" in err
     # an 8-bit PNG as sparse depth
-    cv2.imwrite(str(small_frame / "eight.png"), np.ones((40, 50), np.uint8))
+    cv2.imwrite(str(small_frame / "eight.png"), np.ones((32, 48), np.uint8))
     code, _, err = run_main(["--checkpoint", tiny_workdir, "--rgb", small_frame / "rgb.png",
                              "--sparse", small_frame / "eight.png", "--out", out], capsys)
     assert code == 2 and "16-bit" in err
@@ -301,11 +297,12 @@ def test_min_confidence_needs_a_prnet_and_no_kitti_submission(tiny_workdir, smal
 
 # ------------------------------------------------------------------ the output folder: never the inputs
 def small_frames(root, n=2):
-    """n 40x50 frames (the size of ``small_frame``: one compile) as rgb/<f>.png + sparse/<f>.npy metres."""
+    """n 32x48 frames (the size of ``small_frame`` and of the tiny checkpoint's frames: one compile) as
+    rgb/<f>.png + sparse/<f>.npy metres."""
     from prjax.data.synthetic import render_frame
 
     for i in range(n):
-        rgb, depth, _ = render_frame("indoor", 40, 50, seed=1, index=i)
+        rgb, depth, _ = render_frame("indoor", 32, 48, seed=1, index=i)
         write_rgb(root / "rgb" / f"f{i}.png", rgb)
         sp = np.where(np.random.default_rng(i).random(depth.shape) < 0.1, depth, 0).astype(np.float32)
         (root / "sparse").mkdir(parents=True, exist_ok=True)
@@ -380,7 +377,7 @@ def test_files_prjax_did_not_write_are_kept_unless_overwrite(tiny_workdir, tmp_p
     other.mkdir()
     np.save(other / "f1.npy", np.ones((3, 3)))
     (other / "predictions.json").write_text('{"mine": true}')
-    write_png16(other / "f0.png", np.ones((40, 50)))
+    write_png16(other / "f0.png", np.ones((32, 48)))
     before = snapshot(other)
     args[-1] = other
     code, _, err = run_main(args, capsys)
@@ -400,7 +397,7 @@ def test_files_prjax_did_not_write_are_kept_unless_overwrite(tiny_workdir, tmp_p
         code, _, err = run_main(kargs, capsys)
         assert code == 0, err
     assert sorted(p.name for p in sub.iterdir()) == ["f0.png", "f1.png"]
-    write_png16(sub / "f1.png", np.ones((40, 50)))  # replaced by another tool's PNG
+    write_png16(sub / "f1.png", np.ones((32, 48)))  # replaced by another tool's PNG
     code, _, err = run_main(kargs, capsys)
     assert code == 2 and "did not write (f1.png)" in err, err
 
@@ -429,13 +426,13 @@ def test_sparse_points_beyond_the_models_range_are_reported_and_kept(tiny_workdi
     from prjax.tools import evaluate as evaluate_cli
 
     root = tmp_path / "in"
-    write_rgb(root / "image" / "f.png", np.full((40, 50, 3), 0.5, np.float32))
-    sp = np.zeros((40, 50), np.float32)
+    write_rgb(root / "image" / "f.png", np.full((32, 48, 3), 0.5, np.float32))
+    sp = np.zeros((32, 48), np.float32)
     sp[::7, ::7] = 20.0
     for d in ("sparse", "gt"):                                  # .npy metres: no unit heuristics involved
         (root / d).mkdir()
     np.save(root / "sparse" / "f.npy", sp)
-    np.save(root / "gt" / "f.npy", np.full((40, 50), 20.0, np.float32))
+    np.save(root / "gt" / "f.npy", np.full((32, 48), 20.0, np.float32))
     n = int((sp > 0).sum())
     out = tmp_path / "o"
     code, _, err = run_main(["--checkpoint", tiny_workdir, "--rgb", root / "image", "--sparse", root / "sparse",
@@ -476,8 +473,8 @@ def test_an_interrupted_predict_keeps_its_records_and_continues(tiny_workdir, tm
 
     root = tmp_path / "in"
     for i in range(4):
-        write_rgb(root / "rgb" / f"f{i}.png", np.full((40, 50, 3), 0.2 * i, np.float32))
-        sp = np.zeros((40, 50), np.float32)
+        write_rgb(root / "rgb" / f"f{i}.png", np.full((32, 48, 3), 0.2 * i, np.float32))
+        sp = np.zeros((32, 48), np.float32)
         sp[i::7, ::6] = 1.0 + i
         write_png16(root / "sparse" / f"f{i}.png", sp)
     out = tmp_path / "o"

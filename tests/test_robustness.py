@@ -4,7 +4,7 @@ the reliability diagram by hand), the ring finder on the real KITTI scans of ../
 report end to end on the session's tiny checkpoint (two runs give identical numbers; the command line;
 a regression network skips the calibration part).
 
-Compile budget: the network runs at the tiny checkpoint's 64x64 only.
+Compile budget: the network runs at the tiny checkpoint's 32x48 only.
 """
 import copy
 import dataclasses
@@ -160,7 +160,7 @@ def _calibration_roll_pitch(calib):
     return np.degrees(np.arcsin(row[0] / np.cos(np.radians(pitch)))), pitch
 
 
-def test_rings_of_real_kitti_scans(realdata, capsys):
+def test_rings_of_real_kitti_scans(realdata):
     root = realdata / "kitti" / "lidar_frames"
     lines = []
     for scan in sorted((root / "velodyne_raw").glob("*.png")):
@@ -184,8 +184,7 @@ def test_rings_of_real_kitti_scans(realdata, capsys):
         assert abs(a.roll - roll) < 0.1 and abs(a.pitch - pitch) < 0.25
         assert doubles < 0.02
         assert np.all(np.diff(rs.elevations) < 0)                   # numbered from the top
-    with capsys.disabled():
-        print("\n" + "\n".join(lines))
+    print("\n" + "\n".join(lines))
 
 
 # ============================================================================ 4: outliers, noise
@@ -294,8 +293,8 @@ def test_report_end_to_end_and_deterministic(tiny_workdir, tmp_path):
                                                                               "nearest", "mean_sparse"}
     dens = {r["setting"]: r for r in P["density"]["settings"]}
     assert list(dens) == list(rb.QUICK.densities)
-    assert dens[5]["points"] == [5, 5] and dens[5000]["capped_frames"] == 2    # 64x64 = 4096 pixels at most
-    assert max(dens[5000]["points"]) <= 64 * 64
+    assert dens[5]["points"] == [5, 5] and dens[5000]["capped_frames"] == 2    # 32x48 = 1536 pixels at most
+    assert max(dens[5000]["points"]) <= 32 * 48
     n0 = P["standard"]["settings"][0]["points"]
     out5 = P["outliers"]["settings"][1]
     assert out5["setting"] == 0.05 and out5["replaced"] == [rb.outlier_count(n, 0.05) for n in n0]

@@ -18,22 +18,13 @@ import pytest
 
 import jax
 
-from conftest import config_with
+from conftest import config_with, small_config  # noqa: F401 -- small_config: also for the scripts below
 from prjax import checkpoint as ckpt_lib
 from prjax import train as train_lib
 from prjax.train import setup as train_setup   # where Run looks up build_task
 from prjax.config import apply_overrides, base_config, load_config_file, validate_config
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
-
-
-def small_config(**overrides):
-    """synthetic_tiny shrunk for tests: 32x48 frames, 8 steps/epoch, 8 epochs = 64 steps."""
-    return config_with("synthetic_tiny", {
-        "data.height": 32, "data.width": 48, "data.num_sparse": 40, "data.train_size": 32, "data.val_size": 8,
-        "batch_size": 4, "num_epochs": 8, "optim.decay_every_epochs": 4, "log_every_steps": 1,
-        "checkpoint_every_steps": 4, "keep_checkpoints": 3, "eval_every_epochs": 4, "num_val_pictures": 2,
-        "progress_bar": False, "data.prefetch": 2, **overrides})
 
 
 def losses_by_step(workdir) -> dict:
