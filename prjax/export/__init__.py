@@ -49,7 +49,6 @@ import contextlib
 import io
 import json
 import pathlib
-import sys
 import zipfile
 from typing import Sequence
 
@@ -227,9 +226,3 @@ def load_exported(path) -> ExportedModel:
     if meta.get("format") != FORMAT:
         raise ValueError(f"{p} is not a prjax export (format {meta.get('format')!r})")
     return ExportedModel(jax.export.deserialize(bytearray(blob)), weights, meta)
-
-
-if __name__ == "__main__":
-    from prjax.tools.export import main  # noqa: PLC0415 -- python -m prjax.export; tools imports this module
-
-    sys.exit(main())
