@@ -1,6 +1,11 @@
-"""prjax/__init__.py: the XLA:CPU flag defaults set at import."""
+"""prjax/__init__.py: the XLA:CPU flag defaults set at import; the package's layers (docs/design.md): no
+library module imports the command layer, python -m prjax.<name> is a shim of the one entry point, no
+function over 80 lines."""
+import ast
 import importlib.metadata
+import importlib.util
 import os
+import pathlib
 
 import jax
 import jax.numpy as jnp
@@ -43,3 +48,60 @@ def test_the_default_is_in_effect_in_this_process():
                                                           dimension_numbers=("NHWC", "HWIO", "NHWC")))
     hlo = f.lower(x, k).compile().as_text()
     assert "convolution" in hlo and "ynn_fusion" not in hlo
+
+
+# ------------------------------------------------------------------ the layers (docs/design.md)
+PKG = pathlib.Path(prjax.__file__).parent
+COMMANDS = ("predict", "export", "study", "robustness")     # python -m prjax.<name>
+
+
+def _imports(path: pathlib.Path) -> set[str]:
+    """Every module ``path`` imports, at any depth (a function body or an ``if __name__`` block too)."""
+    tree = ast.parse(path.read_text())
+    out = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            out.update(a.name for a in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.module:
+            out.add(node.module)
+            out.update(f"{node.module}.{a.name}" for a in node.names)
+    return out
+
+
+def test_no_library_module_imports_the_command_layer():
+    library = [p for p in PKG.rglob("*.py") if "tools" not in p.relative_to(PKG).parts and p.name != "__main__.py"]
+    assert len(library) > 30
+    bad = {str(p.relative_to(PKG)): sorted(m for m in _imports(p) if m.startswith("prjax.tools"))
+           for p in library}
+    assert not {k: v for k, v in bad.items() if v}, bad
+
+
+@pytest.mark.parametrize("name", COMMANDS)
+def test_python_dash_m_is_a_shim_of_the_one_entry_point(name):
+    """``python -m prjax.<name>`` runs prjax/<name>/__main__.py, which only calls prjax.tools.<name>.main."""
+    shim = PKG / name / "__main__.py"
+    assert shim.is_file(), shim
+    tree = ast.parse(shim.read_text())
+    assert f"prjax.tools.{name}.main" in _imports(shim)
+    assert len([n for n in tree.body if not isinstance(n, (ast.Import, ast.ImportFrom, ast.Expr))]) == 0
+    assert importlib.util.find_spec(f"prjax.tools.{name}") is not None
+
+
+def _code_lines(node) -> int:
+    """Lines of a function from its ``def`` to its end, without its docstring."""
+    n = node.end_lineno - node.lineno + 1
+    if ast.get_docstring(node, clean=False) is not None:
+        n -= node.body[0].end_lineno - node.body[0].lineno + 1
+    return n
+
+
+def test_no_function_is_longer_than_80_lines():
+    """docs/design.md: a long job is a sequence of named steps (the commented schema base_config excepted)."""
+    long = []
+    for p in sorted(PKG.rglob("*.py")):
+        for node in ast.walk(ast.parse(p.read_text())):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)) and node.name != "base_config":
+                n = _code_lines(node)
+                if n > 80:
+                    long.append(f"{p.relative_to(PKG)}:{node.lineno} {node.name} ({n} lines)")
+    assert not long, long
