@@ -56,7 +56,7 @@ from prjax.train.loop import MAX_STEPS_AHEAD, Run, train_and_evaluate
 from prjax.train.plots import TRAIN_PLOT_KEYS, VAL_PLOT_KEYS, make_plots, save_val_pictures
 from prjax.train.setup import RunSetup
 from prjax.train.steps import (TRACE_COUNTS, VARIANTS_PR, VARIANTS_REGRESSION, TrainState, create_train_state,
-                               eval_step, loss_and_grads, make_optimizer, make_schedule, train_step)
+                               eval_step, loss_and_grads, make_init, make_optimizer, make_schedule, train_step)
 from prjax.train.task import AXIS, Task, build_task
 from prjax.train.validation import evaluate, flat_val_record
 
@@ -64,7 +64,7 @@ __all__ = [
     "AXIS", "ENV_COORDINATOR", "ENV_ENABLE", "ENV_NUM_PROCESSES", "ENV_PROCESS_ID", "MAX_STEPS_AHEAD",
     "TRACE_COUNTS", "TRAIN_PLOT_KEYS", "VAL_PLOT_KEYS", "VARIANTS_PR", "VARIANTS_REGRESSION", "JsonlWriter", "Run",
     "RunSetup", "Task", "TrainState", "Window", "build_task", "create_train_state", "distributed_arguments",
-    "eval_step", "evaluate", "flat_val_record", "fmt_time", "loss_and_grads", "make_optimizer", "make_plots",
+    "eval_step", "evaluate", "flat_val_record", "fmt_time", "loss_and_grads", "make_init", "make_optimizer", "make_plots",
     "make_schedule", "maybe_initialize_distributed", "read_jsonl", "save_val_pictures", "train_and_evaluate",
     "train_step",
     # the errors a training raises, importable from here as before

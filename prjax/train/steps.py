@@ -16,7 +16,7 @@ from prjax import model as model_lib
 from prjax import pr
 
 __all__ = ["TRACE_COUNTS", "TrainState", "VARIANTS_PR", "VARIANTS_REGRESSION", "create_train_state", "eval_step",
-           "loss_and_grads", "make_optimizer", "make_schedule", "train_step"]
+           "loss_and_grads", "make_init", "make_optimizer", "make_schedule", "train_step"]
 
 # How often each step function has been traced (a retrace means a recompile;
 # tests assert it stays at one per built task).
@@ -49,19 +49,24 @@ def make_optimizer(optim_config, schedule: optax.Schedule) -> optax.GradientTran
 
 
 # ========================================================================= the steps
-def create_train_state(config, rng, model, tx, image_size) -> TrainState:
-    """Initialise params and BatchNorm statistics on a dummy batch of ``image_size`` (H, W)."""
+def make_init(config, model, image_size):
+    """The jit-compiled ``key -> variables`` of ``model`` on a dummy batch of ``image_size`` (H, W)."""
     h, w = image_size
     rgb = jnp.zeros((1, h, w, 3), jnp.float32)
     sparse = jnp.zeros((1, h, w, 1), jnp.float32)
-    init_rng, state_rng = jax.random.split(rng)
 
     @jax.jit
     def init(key):
         planes = model_lib.planes_for(sparse, config.model)
         return model.init({"params": key}, rgb, sparse, planes, train=False)
+    return init
 
-    variables = init(init_rng)
+
+def create_train_state(config, rng, model, tx, image_size, init=None) -> TrainState:
+    """Initialise params and BatchNorm statistics on a dummy batch of ``image_size`` (H, W) (with ``init``
+    from :func:`make_init` when given: a :class:`~prjax.train.task.Task` compiles it once)."""
+    init_rng, state_rng = jax.random.split(rng)
+    variables = (init or make_init(config, model, image_size))(init_rng)
     return TrainState.create(apply_fn=model.apply, params=variables["params"], tx=tx,
                              batch_stats=variables.get("batch_stats", {}), rng=state_rng)
 

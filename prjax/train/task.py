@@ -12,7 +12,8 @@ from flax import jax_utils
 from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 
 from prjax import model as model_lib
-from prjax.train.steps import TrainState, create_train_state, eval_step, make_optimizer, make_schedule, train_step
+from prjax.train.steps import (TrainState, create_train_state, eval_step, make_init, make_optimizer, make_schedule,
+                               train_step)
 
 __all__ = ["AXIS", "Task", "build_task"]
 
@@ -32,6 +33,7 @@ class Task:
         self.model = model_lib.build_model(config.model)
         self.schedule = make_schedule(config.optim, steps_per_epoch, config.num_epochs)
         self.tx = make_optimizer(config.optim, self.schedule)
+        self._init = None                  # make_init's function, compiled on first use
         self.local_devices = jax.local_devices()
         self.num_local = jax.local_device_count()
         max_depth = float(config.eval_max_depth) or None
@@ -55,8 +57,10 @@ class Task:
 
     # -- state placement ---------------------------------------------------
     def init_state(self, rng) -> TrainState:
-        h, w = self.config.data.height, self.config.data.width
-        return create_train_state(self.config, rng, self.model, self.tx, (h, w))
+        """A fresh state; the init function is compiled once per task (every run of the task reuses it)."""
+        if self._init is None:
+            self._init = make_init(self.config, self.model, (self.config.data.height, self.config.data.width))
+        return create_train_state(self.config, rng, self.model, self.tx, None, init=self._init)
 
     def place_state(self, state: TrainState):
         """Host/single-device state -> the layout the compiled step expects."""
