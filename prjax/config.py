@@ -126,8 +126,14 @@ def base_config() -> ml_collections.ConfigDict:
     # folder data (prjax/data/folder.py: image/ or rgb/, gt/, optional sparse/, K.txt or intrinsics/):
     c.data.depth_scale = 256.0        # 16-bit depth PNG value per metre (1000 for millimetre PNGs)
     c.data.train_frames = ()          # training frames: names, 'first-last' ranges, globs; () = all but val_frames
-    c.data.val_frames = ()            # validation frames; () = all but train_frames (both (): every frame, twice)
+    c.data.val_frames = ()            # validation frames; () = all but train_frames (both (): every frame, in both)
     c.data.resize_long_side = 0       # > 0: frames resized first so their long side has this many pixels
+    # mixed training (prjax/data/pipeline.py Mixed): real frames of a folder added to the training split
+    c.data.mix_path = ""              # a folder of RGB-D frames (rgb/, gt/, K.txt: as folder data)
+    c.data.mix_frames = ()            # its frames to train on (names, ranges, globs; () = all)
+    c.data.mix_fraction = 0.0         # their share of every training epoch (0 = no mixing)
+    c.data.mix_depth_scale = 1000.0   # its 16-bit PNG value per metre
+    c.data.mix_resize_long_side = 0   # its frames resized first to this long side (0 = native)
     # synthetic training data made more like real frames (prjax/data/synthetic.py; pretrained/RESEARCH.md):
     c.data.sparse_density_range = (0.0, 0.0)  # (lo, hi) > 0: points per pixel, log-uniform per training frame
     c.data.sparse_patterns = ("uniform",)     # training patterns mixed per frame: uniform | scanlines | keypoints
@@ -330,6 +336,9 @@ def validate_config(config: ml_collections.ConfigDict, *, num_devices: int | Non
     need(d.depth_scale > 0 and math.isfinite(d.depth_scale),
          f"data.depth_scale={d.depth_scale}: need a positive number (16-bit PNG value per metre)")
     need(d.resize_long_side >= 0, f"data.resize_long_side={d.resize_long_side}: need >= 0 (0 = native size)")
+    need(0.0 <= d.mix_fraction < 1.0, f"data.mix_fraction={d.mix_fraction}: need a share in [0, 1)")
+    need(not d.mix_fraction or (d.mix_path and os.path.isdir(os.path.expanduser(d.mix_path))),
+         f"data.mix_fraction={d.mix_fraction} needs data.mix_path, an existing folder (got {d.mix_path!r})")
     need(all(isinstance(x, str) for x in tuple(d.train_frames) + tuple(d.val_frames)),
          f"data.train_frames={tuple(d.train_frames)}, data.val_frames={tuple(d.val_frames)}: need names (strings)")
     zl, zh = (tuple(d.zoom_range) + (1.0, 1.0))[:2]

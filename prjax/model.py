@@ -346,8 +346,8 @@ def resize_inputs(rgb, sparse, size):
 
 
 def _resize_outputs(out: dict, size) -> dict:
-    """The network's outputs back at the frame's ``size``: depth and confidence bilinear, the plane index
-    nearest (``planes`` unchanged)."""
+    """The network's outputs back at the frame's ``size``: every (B, h, w, C) output bilinear (depth,
+    confidence, logits, ...), the plane index nearest (``planes`` unchanged)."""
     h, w = size
     res = {}
     for k, v in out.items():
@@ -356,8 +356,9 @@ def _resize_outputs(out: dict, size) -> dict:
             res[k] = a
             continue
         interp = cv2.INTER_NEAREST if k == "plane_index" else cv2.INTER_LINEAR
-        up = [cv2.resize(x[..., 0].astype(np.float32), (w, h), interpolation=interp) for x in a]
-        res[k] = np.stack(up)[..., None].astype(a.dtype)
+        up = [np.stack([cv2.resize(x[..., c].astype(np.float32), (w, h), interpolation=interp)
+                        for c in range(a.shape[-1])], axis=-1) for x in a]     # any channel count (logits)
+        res[k] = np.stack(up).astype(a.dtype)
     return res
 
 

@@ -653,9 +653,10 @@ class Run:
                          + ", ".join(f"{k}: {a!r} -> {b!r}" for k, (a, b) in changes.items()))
         if self.primary:
             ckpt_lib.save_config(workdir, config)
-        if config.data.dataset == "folder" and not (config.data.train_frames or config.data.val_frames):
-            self.say("note: data.train_frames and data.val_frames are empty, so the validation frames are the "
-                     "training frames; name a split to validate on frames the network does not train on")
+        shared = pipeline.shared_frames(val_ds, train_ds)
+        if shared:
+            self.say(f"note: {shared} of the {len(val_ds)} validation frames are training frames too (data.train_frames "
+                     "/ data.val_frames); name a split to validate on frames the network does not train on")
         self.val_shape = tuple(np.shape(val_ds.get(0)["rgb"])[:2])   # KITTI validates on taller crops
         self.steps_per_epoch = int(self.train_iter.steps_per_epoch)
         if self.steps_per_epoch < 1:

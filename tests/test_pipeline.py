@@ -229,3 +229,46 @@ def test_abandoned_iterator_does_not_leak_threads():
             break
         time.sleep(0.05)
     assert _no_data_threads()
+
+
+def test_mixed_epochs_add_a_share_of_real_frames(tmp_path):
+    """data.mix_*: an epoch holds the primary samples and, after them, a share of the extra frames, cycled,
+    each pass of the extra frames with its own (epoch) draw; resumable like any dataset."""
+    from prjax.data.pipeline import Mixed
+
+    m = Mixed(Toy(12), Toy(5), 0.4)                    # 12 primary + 8 extra = 40 % extra
+    assert (len(m), m.n_extra, m.passes) == (20, 8, 2)
+    assert [m.get(i, 3)["name"] for i in (0, 11, 12, 16, 17, 19)] == ["t/0", "t/11", "t/0", "t/4", "t/0", "t/2"]
+    assert [int(m.get(i, 3)["sparse"].max()) for i in (0, 12, 17)] == [3, 6, 7]     # pass k of epoch e: e * 2 + k
+    with pytest.raises(IndexError):
+        m.get(20)
+    with pytest.raises(ValueError, match="mix_fraction"):
+        Mixed(Toy(3), Toy(3), 1.0)
+    it = BatchIterator(m, 4, seed=1, num_workers=1)
+    first = [_ids(next(it)) for _ in range(7)]
+    state = it.state()
+    nxt = _ids(next(it))
+    it.close()
+    it2 = BatchIterator(m, 4, seed=1, num_workers=1)
+    it2.restore(state)
+    assert _ids(next(it2)) == nxt and len(first) == 7
+    it2.close()
+
+
+def test_mixed_training_config_reads_the_real_folder(tmp_path):
+    from test_folder import _recording
+
+    _recording(tmp_path, n=6, h=48, w=72)
+    c = base_config()
+    c.data.update_from_flattened_dict({"dataset": "synthetic", "height": 32, "width": 48, "train_size": 9,
+                                       "mix_path": str(tmp_path), "mix_frames": ("00000-00003",),
+                                       "mix_fraction": 0.25, "sparse_density_range": (0.01, 0.05)})
+    ds = make_dataset(c.data, "train", 0)
+    assert len(ds) == 12 and ds.get(11)["name"] == "00002" and ds.get(11)["rgb"].shape == (32, 48, 3)
+    s = ds.get(10)
+    on = s["sparse"] > 0
+    assert on.any() and np.array_equal(s["sparse"][on], s["gt"][on])
+    assert make_dataset(c.data, "val", 0).get(0)["name"].startswith("synthetic/")   # validation: the primary's
+    c.data.mix_path = ""
+    with pytest.raises(ValueError, match="mix_path"):
+        make_dataset(c.data, "train", 0)

@@ -106,10 +106,8 @@ def _kitti(c, split: str, seed: int):
 def _folder(c, split: str, seed: int):
     train = split == "train"
     train_frames, val_frames = tuple(c.get("train_frames", ())), tuple(c.get("val_frames", ()))
-    if train:
-        frames, exclude = train_frames, val_frames
-    else:
-        frames, exclude = (val_frames, ()) if val_frames else ((), train_frames)
+    mine, other = (train_frames, val_frames) if train else (val_frames, train_frames)
+    frames, exclude = (mine, ()) if mine else ((), other)      # a split not named: the other one's complement
     aug = _augmentation(c, train)
     return FolderDataset(_root(c), depth_scale=float(c.get("depth_scale", 256.0)), height=int(c.height) or None,
                          width=int(c.width) or None, max_samples=0 if train else int(c.get("val_size", 0)),
@@ -145,8 +143,8 @@ def make_dataset(data_config, split: str, seed: int):
                352 x width.  ``split`` may also be "selval" | "lidar" explicitly.  The sparse
                input is always read from disk (velodyne_raw); flip and colour jitter only.
     folder:    ``FolderDataset(path, depth_scale, height, width, ...)``: the split by name
-               (``train_frames`` / ``val_frames``; validation = the frames not in train_frames when
-               val_frames is empty), sparse input read (``sparse="given"`` and a sparse/ folder) or
+               (``train_frames`` / ``val_frames``; a split left empty is the frames not in the
+               other one), sparse input read (``sparse="given"`` and a sparse/ folder) or
                drawn from gt/ (``num_sparse``, ``sparse_density_range``, ``sparse_patterns``,
                ``eval_pattern``), ``resize_long_side``, augmentation (train: random window of
                height x width; val: centre crop when height/width are set and the frames are larger).
@@ -155,7 +153,68 @@ def make_dataset(data_config, split: str, seed: int):
     name = data_config.dataset
     if name not in DATASETS:
         raise DataError(f"unknown config.data.dataset {name!r}: expected one of {tuple(DATASETS)}")
-    return DATASETS[name](data_config, split, seed)
+    ds = DATASETS[name](data_config, split, seed)
+    fraction = float(data_config.get("mix_fraction", 0.0))
+    if split == "train" and fraction > 0:
+        ds = Mixed(ds, _mix_folder(data_config, seed), fraction)
+    return ds
+
+
+def _mix_folder(c, seed: int):
+    """The training frames of ``data.mix_path`` (a folder of real frames, prjax/data/folder.py) at the size and
+    with the sparse draws and augmentation of the primary training data."""
+    if not c.get("mix_path"):
+        raise DataError("data.mix_fraction > 0 needs data.mix_path, a folder of RGB-D frames to mix in")
+    m = dict(c.to_dict() if hasattr(c, "to_dict") else c)
+    m.update(dataset="folder", path=c.mix_path, depth_scale=float(c.get("mix_depth_scale", 1000.0)),
+             train_frames=tuple(c.get("mix_frames", ())), val_frames=(),
+             resize_long_side=int(c.get("mix_resize_long_side", 0)))
+    return _folder(_Fields(m), "train", seed)
+
+
+class _Fields(dict):
+    """A plain dict read like a data config (``c.x`` and ``c.get``)."""
+
+    __getattr__ = dict.__getitem__
+
+
+class Mixed:
+    """Training samples from two datasets in one epoch (``data.mix_*``: synthetic scenes plus a user's real
+    frames): ``len(primary)`` samples of ``primary`` followed by enough of ``extra`` to make them a share
+    ``fraction`` of the epoch; ``extra`` is cycled, and its k-th pass in epoch e is drawn as its epoch
+    ``e * passes + k`` (new sparse draws and augmentation each pass). Deterministic in (index, epoch), so the
+    iterator's shuffle, resume and sharding work unchanged. Samples must have one size (a batch mixes both)."""
+
+    def __init__(self, primary, extra, fraction: float):
+        if not 0.0 < float(fraction) < 1.0:
+            raise DataError(f"data.mix_fraction must be in (0, 1), got {fraction}")
+        self.primary, self.extra = primary, extra
+        self.n_primary = len(primary)
+        self.n_extra = max(1, int(round(self.n_primary * fraction / (1.0 - fraction))))
+        self.passes = -(-self.n_extra // len(extra))
+
+    def __len__(self) -> int:
+        return self.n_primary + self.n_extra
+
+    def get(self, index: int, epoch: int = 0) -> dict:
+        if not 0 <= index < len(self):
+            raise IndexError(f"index {index} out of range for {len(self)} mixed samples")
+        if index < self.n_primary:
+            return self.primary.get(index, epoch)
+        k, i = divmod(index - self.n_primary, len(self.extra))
+        return self.extra.get(i, epoch * self.passes + k)
+
+
+def shared_frames(a, b) -> int:
+    """How many frames of folder dataset ``a`` are also frames of ``b`` (0 for other sources); the wrappers
+    of this module (LinearPrior, Mixed) are looked through."""
+    def files(ds):
+        while not isinstance(ds, FolderDataset):
+            ds = getattr(ds, "dataset", None) or getattr(ds, "primary", None)
+            if ds is None:
+                return set()
+        return {f[0] for f in ds.frames}
+    return len(files(a) & files(b))
 
 
 class LinearPrior:
