@@ -16,6 +16,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from prjax import portable
+
 
 def _check(name, x):
     if np.ndim(x) != 4:
@@ -36,11 +38,25 @@ def _box_sum_axis(x, radius: int, axis: int):
     took ~20 s that way instead of ~2 s (bench/RESULTS.md). No cancellation either (no
     running sums), so the lines need no centring.
     """
+    if portable.enabled() and x.ndim == 4 and axis in (1, 2):
+        return _box_sum_axis_conv(x, radius, axis)
     win = [1] * x.ndim
     win[axis] = 2 * radius + 1
     pads = [(0, 0)] * x.ndim
     pads[axis] = (radius, radius)
     return jax.lax.reduce_window(x, np.zeros((), x.dtype), jax.lax.add, tuple(win), (1,) * x.ndim, pads)
+
+
+def _box_sum_axis_conv(x, radius: int, axis: int):
+    """:func:`_box_sum_axis` of a (B, H, W, C) map along H (1) or W (2) as a depthwise convolution with a
+    (2r + 1)-tap kernel of ones (the export form, prjax/portable.py: the converter turns a reduce_window sum
+    into a 4-spatial-axis ONNX Conv that ONNX Runtime runs on its slow generic path)."""
+    c = x.shape[-1]
+    taps = 2 * radius + 1
+    kernel = jnp.ones((taps, 1, 1, c) if axis == 1 else (1, taps, 1, c), x.dtype)
+    pads = [(radius, radius), (0, 0)] if axis == 1 else [(0, 0), (radius, radius)]
+    return jax.lax.conv_general_dilated(x, kernel, (1, 1), pads, dimension_numbers=("NHWC", "HWIO", "NHWC"),
+                                        feature_group_count=c)
 
 
 def _box_mean_axis(x, radius: int, axis: int):

@@ -31,6 +31,7 @@ import jax.numpy as jnp
 from jax import lax
 
 from prjax import conv as conv_lib
+from prjax import portable
 
 Dtype = Any
 
@@ -184,7 +185,23 @@ class BasicBlock(nn.Module):
 
 def max_pool_3x3_s2(x):
     """torch MaxPool2d(3, 2, padding=1): -inf padding, output ceil(H/2)."""
+    if portable.enabled():
+        return _max_pool_3x3_s2_slices(x)
     return nn.max_pool(x, (3, 3), (2, 2), padding=((1, 1), (1, 1)))
+
+
+def _max_pool_3x3_s2_slices(x):
+    """:func:`max_pool_3x3_s2` as the maximum of the 9 strided slices of the -inf-padded input (the export
+    form, prjax/portable.py: ONNX Runtime's MaxPool does not take the 4-axis window of a reduce_window)."""
+    h, w = x.shape[1:3]
+    ho, wo = (h + 1) // 2, (w + 1) // 2
+    xp = jnp.pad(x, ((0, 0), (1, 2 * ho - h), (1, 2 * wo - w), (0, 0)), constant_values=-jnp.inf)
+    out = None
+    for i in range(3):
+        for j in range(3):
+            t = xp[:, i:i + 2 * ho - 1:2, j:j + 2 * wo - 1:2]
+            out = t if out is None else jnp.maximum(out, t)
+    return out
 
 
 class ResNet18Encoder(nn.Module):

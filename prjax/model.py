@@ -46,6 +46,7 @@ import numpy as np
 from prjax import depth as depth_lib
 from prjax import guided_filter as gf_lib
 from prjax import losses
+from prjax import portable
 from prjax import pr
 from prjax import prior as prior_lib
 from prjax.baselines import linear_fill
@@ -82,7 +83,20 @@ def _pad_amount(n: int) -> int:
 def _pad(x, ph: int, pw: int, mode: str):
     if ph == 0 and pw == 0:
         return x
+    if mode == "edge" and portable.enabled():
+        return _edge_pad_concat(x, ph, pw)
     return jnp.pad(x, ((0, 0), (0, ph), (0, pw), (0, 0)), mode=mode)
+
+
+def _edge_pad_concat(x, ph: int, pw: int):
+    """Bottom/right edge padding as concatenations of the repeated last row / column (the export form,
+    prjax/portable.py: ``jnp.pad(mode="edge")`` concatenates an empty top/left piece, whose ONNX Reshape to a
+    shape with a 0 would mean "keep that dimension")."""
+    if ph:
+        x = jnp.concatenate([x, jnp.broadcast_to(x[:, -1:], (x.shape[0], ph) + x.shape[2:])], axis=1)
+    if pw:
+        x = jnp.concatenate([x, jnp.broadcast_to(x[:, :, -1:], x.shape[:2] + (pw, x.shape[3]))], axis=2)
+    return x
 
 
 def _conv(features: int, dtype, name: str, kernel: int = 3, use_bias: bool = True, zero_init: bool = False):
@@ -353,7 +367,7 @@ def resize_inputs(rgb, sparse, size):
     return small_rgb.reshape(b, h, w, 3), small.reshape(b, h, w, 1).astype(np.float32)
 
 
-def _resize_outputs(out: dict, size) -> dict:
+def resize_outputs(out: dict, size) -> dict:
     """The network's outputs back at the frame's ``size``: depth and confidence bilinear, the plane index
     nearest (``planes`` unchanged)."""
     h, w = size
@@ -389,7 +403,7 @@ def _inference_fn(model_config: ml_collections.FrozenConfigDict, keys: tuple) ->
         if size != (h, w):
             rgb, sparse = resize_inputs(rgb, sparse, size)
         out = infer(variables, rgb, sparse, prior_dense_for(sparse) if linear else None)
-        return _resize_outputs(out, (h, w)) if size != (h, w) else out
+        return resize_outputs(out, (h, w)) if size != (h, w) else out
 
     return infer_host
 

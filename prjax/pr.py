@@ -26,6 +26,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from prjax import portable
+
 SETUPS = ("UR", "UA", "DR", "DA")
 
 # A UR/DR range narrower than this (relative to its far end, per plane gap) is
@@ -204,10 +206,13 @@ def _encode(depth, planes):
     x = jnp.clip(depth, planes[:, 0, None, None, None], planes[:, -1, None, None, None])
 
     mid = 0.5 * (planes[:, :-1] + planes[:, 1:])  # (B, D-1) cell boundaries
-    # number of boundaries at or below x: binary search, O(log D) per pixel
-    b = depth.shape[0]
-    idx = jax.vmap(lambda m, v: jnp.searchsorted(m, v, side="right"))(mid, x.reshape(b, -1))
-    idx = idx.reshape(depth.shape).astype(jnp.int32)  # in [0, D-1]
+    # number of boundaries at or below x
+    if portable.enabled():   # export (ONNX): D - 1 comparisons, no search loop (prjax/portable.py)
+        idx = jnp.sum((mid[:, None, None, :] <= x).astype(jnp.int32), axis=-1, keepdims=True)
+    else:                    # binary search, O(log D) per pixel
+        b = depth.shape[0]
+        idx = jax.vmap(lambda m, v: jnp.searchsorted(m, v, side="right"))(mid, x.reshape(b, -1))
+        idx = idx.reshape(depth.shape).astype(jnp.int32)  # in [0, D-1]
 
     above, below = _steps(planes)
     dp = _gather(planes, idx)
