@@ -39,6 +39,11 @@ class UsageError(PRJaxError, ValueError):
     """A bad command-line argument or option value."""
 
 
+class ExportError(PRJaxError, ValueError):
+    """A network that cannot be exported in the asked format: an op the converter has no conversion for
+    (named), a graph the runtime rejects, or the format's optional packages not installed."""
+
+
 class OutputError(PRJaxError, OSError):
     """A run output (log, picture, prediction) could not be written: disk full, permission denied, a bad path."""
 

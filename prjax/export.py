@@ -41,8 +41,12 @@ Loading needs only jax, numpy and the standard library::
 from __future__ import annotations
 
 import contextlib
+import functools
+import importlib.metadata
 import io
 import json
+import logging
+import math
 import pathlib
 import sys
 import zipfile
@@ -52,15 +56,17 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from prjax import portable
 from prjax.config import config_to_dict
-from prjax.errors import OutputError, UsageError
-from prjax.model import INFERENCE_KEYS, forward
+from prjax.errors import ExportError, OutputError, UsageError
+from prjax.model import INFERENCE_KEYS, forward, prior_dense_for, resize_inputs, resize_outputs, working_size
 from prjax.paths import absolute
 
 FORMAT = "prjax-jaxexport"
 VERSION = 1
 
-__all__ = ["ExportedModel", "export_checkpoint", "load_exported", "save_exported"]
+__all__ = ["ExportedModel", "OnnxModel", "export_checkpoint", "export_onnx", "load_exported", "onnx_inputs",
+           "onnx_outputs", "onnx_spec", "read_onnx_metadata", "save_exported", "save_onnx"]
 
 
 def export_checkpoint(ck, height: int, width: int, platforms: Sequence[str] | None = None):
@@ -73,8 +79,9 @@ def export_checkpoint(ck, height: int, width: int, platforms: Sequence[str] | No
     host = [f"model.{k}={mc.get(k)!r}" for k, off in (("prior_fill", "pushpull"), ("inference_max_side", 0))
             if mc.get(k, off) != off]
     if host:
-        raise UsageError(f"{', '.join(host)} run on the host around the network and cannot be exported; export "
-                         "the network alone with --config.model.prior_fill=pushpull "
+        raise UsageError(f"{', '.join(host)} run on the host around the network and cannot be in a jax.export "
+                         "file: use --format onnx (its helper prjax.export.onnx_inputs runs them on the host), or "
+                         "export the network alone with --config.model.prior_fill=pushpull "
                          "--config.model.inference_max_side=0 (then resize your frames and points yourself)")
 
     def infer(weights, rgb, sparse):
@@ -193,6 +200,362 @@ def load_exported(path) -> ExportedModel:
     if meta.get("format") != FORMAT:
         raise ValueError(f"{p} is not a prjax export (format {meta.get('format')!r})")
     return ExportedModel(jax.export.deserialize(bytearray(blob)), weights, meta)
+
+
+# ============================================================================ ONNX
+# ``--format onnx``: the same network as an ONNX graph for ONNX Runtime / TensorRT, through the converter
+# jax2onnx (its primitive plugins only: the network is traced by JAX first, see _flat_jaxpr). Optional packages:
+ONNX_INSTALL = 'pip install -c constraints.txt -e ".[onnx]" && pip install -c constraints.txt --no-deps jax2onnx'
+ONNX_FORMAT = "prjax-onnx"
+ONNX_VERSION = 1
+ONNX_OPSET = 23
+ONNX_METADATA_KEY = "prjax"      # metadata_props entry holding the JSON metadata
+FOLD_MIN_ELEMENTS = 1 << 16      # constant folding: results up to this size (or their largest input's) are stored
+
+
+def _onnx_packages():
+    """(jax2onnx, onnx), or an :class:`ExportError` saying how to install them."""
+    try:
+        import jax2onnx  # noqa: PLC0415 -- optional: only --format onnx needs it
+        import onnx  # noqa: PLC0415
+    except ImportError as e:
+        raise ExportError(f"--format onnx needs the optional packages onnx, onnx-ir and jax2onnx ({e.name} is not "
+                          f"installed): {ONNX_INSTALL}") from e
+    return jax2onnx, onnx
+
+
+def _version(package: str) -> str:
+    try:
+        return importlib.metadata.version(package)
+    except importlib.metadata.PackageNotFoundError:
+        return "?"
+
+
+def onnx_spec(model_config, height: int, width: int) -> dict:
+    """What an ONNX export of a network with ``model_config`` for frames of ``height`` x ``width`` holds:
+    the graph's fixed size (the frame's, or its working size with ``model.inference_max_side``), its inputs
+    (``prior`` only with ``model.prior_fill="linear"``) and outputs (``confidence`` for PR-Net)."""
+    height, width = int(height), int(width)
+    if height < 1 or width < 1:
+        raise UsageError(f"--height and --width must be positive, got {height}x{width}")
+    mc = model_config
+    max_side = int(mc.get("inference_max_side", 0) or 0)
+    gh, gw = working_size(height, width, max_side)
+    prior = (mc.name == "prnet" and mc.get("prior", "none") == "pyramid"
+             and mc.get("prior_fill", "pushpull") == "linear")
+    return {"frame_height": height, "frame_width": width, "height": gh, "width": gw,
+            "inference_max_side": max_side, "prior_fill": mc.get("prior_fill", "pushpull") if prior else None,
+            "inputs": ["rgb", "sparse"] + (["prior"] if prior else []),
+            "outputs": ["depth", "confidence"] if mc.name == "prnet" else ["depth"]}
+
+
+def _inner_jaxpr(eqn):
+    """The ClosedJaxpr a call-like equation runs (jit, custom_jvp/vjp: inference needs no derivative), else None."""
+    if eqn.primitive.name in ("custom_jvp_call", "custom_vjp_call"):
+        return eqn.params["call_jaxpr"]
+    if eqn.primitive.name in ("jit", "pjit", "closed_call"):
+        return eqn.params.get("jaxpr", eqn.params.get("call_jaxpr"))
+    return None
+
+
+def _read(env, v):
+    return v.val if isinstance(v, jax.extend.core.Literal) else env[v]
+
+
+def _run(eqns, env: dict) -> dict:
+    """Bind ``eqns`` in order, reading their inputs from and writing their outputs to ``env`` (Var -> value),
+    with every call-like equation inlined: under ``jax.make_jaxpr`` a flat jaxpr of primitives."""
+    for eqn in eqns:
+        ins = [_read(env, v) for v in eqn.invars]
+        inner = _inner_jaxpr(eqn)
+        if inner is not None:
+            sub = dict(zip(inner.jaxpr.constvars, inner.consts))
+            sub.update(zip(inner.jaxpr.invars, ins))
+            _run(inner.jaxpr.eqns, sub)
+            outs = [_read(sub, v) for v in inner.jaxpr.outvars]
+        else:
+            params = eqn.primitive.get_bind_params(eqn.params)
+            subfuns, params = params if isinstance(params, tuple) else ([], params)
+            outs = eqn.primitive.bind(*subfuns, *ins, **params)
+            outs = outs if eqn.primitive.multiple_results else [outs]
+        for v, x in zip(eqn.outvars, outs):
+            if not isinstance(v, jax.extend.core.DropVar):
+                env[v] = x
+    return env
+
+
+def _size(v) -> int | None:
+    shape = getattr(v.aval, "shape", None)
+    if shape is None or not all(isinstance(d, (int, np.integer)) for d in shape):
+        return None
+    return math.prod(shape)
+
+
+def _fold_constants(closed):
+    """The same function with every equation on known values only (weights, literals, earlier ones) computed
+    now, in one compiled call (constant folding: batch-norm scales, plane-count tables, resize weights), when
+    its result is no larger than its largest input or :data:`FOLD_MIN_ELEMENTS` (a broadcast of a weight to an
+    activation's shape stays an op). ``dim_as_value`` (a symbolic size) is never folded."""
+    jaxpr = closed.jaxpr
+    known = {v: _size(v) for v in jaxpr.constvars}
+    folded, rest = [], []
+    for eqn in jaxpr.eqns:
+        ins = [v for v in eqn.invars if not isinstance(v, jax.extend.core.Literal)]
+        sizes = [_size(v) for v in eqn.outvars]
+        ok = (not eqn.effects and eqn.primitive.name != "dim_as_value" and all(v in known for v in ins)
+              and None not in sizes
+              and max(sizes, default=0) <= max([FOLD_MIN_ELEMENTS] + [known[v] or 0 for v in ins]))
+        if ok:
+            folded.append(eqn)
+            known.update((v, n) for v, n in zip(eqn.outvars, sizes) if not isinstance(v, jax.extend.core.DropVar))
+        else:
+            rest.append(eqn)
+    def is_known(v):
+        return not isinstance(v, jax.extend.core.Literal) and v in known
+
+    needed = list(dict.fromkeys([v for e in rest for v in e.invars if is_known(v)]
+                                + [v for v in jaxpr.outvars if is_known(v)]))
+
+    def compute(consts):
+        env = _run(folded, dict(zip(jaxpr.constvars, consts)))
+        return [env[v] for v in needed]
+
+    values = jax.jit(compute)(list(closed.consts))
+
+    def remaining(*xs):
+        env = dict(zip(needed, values))
+        env.update(zip(jaxpr.invars, xs))
+        _run(rest, env)
+        return [_read(env, v) for v in jaxpr.outvars]
+
+    return jax.make_jaxpr(remaining)(*[jax.ShapeDtypeStruct(v.aval.shape, v.aval.dtype) for v in jaxpr.invars])
+
+
+def _primitives(jaxpr) -> list[str]:
+    names = set()
+    for eqn in jaxpr.eqns:
+        names.add(eqn.primitive.name)
+        for sub in jax.extend.core.jaxprs_in_params(eqn.params):
+            names.update(_primitives(sub))
+    return sorted(names)
+
+
+def _flat_jaxpr(fn, specs):
+    """``fn`` traced with the export-only formulations (:mod:`prjax.portable`), flattened and constant-folded."""
+    with portable.portable():
+        traced = jax.make_jaxpr(fn)(*specs)
+
+    def inline(*xs):
+        env = dict(zip(traced.jaxpr.constvars, traced.consts))
+        env.update(zip(traced.jaxpr.invars, xs))
+        _run(traced.jaxpr.eqns, env)
+        return [_read(env, v) for v in traced.jaxpr.outvars]
+
+    return _fold_constants(jax.make_jaxpr(inline)(*specs))
+
+
+def check_onnx_support(jaxpr) -> None:
+    """:class:`ExportError` naming (in one line) every primitive of ``jaxpr`` the converter has no conversion for."""
+    jax2onnx, _ = _onnx_packages()
+    from jax2onnx.plugins.plugin_system import PLUGIN_REGISTRY, import_all_plugins  # noqa: PLC0415
+
+    with _quiet_converter():
+        import_all_plugins()
+    missing = [p for p in _primitives(jaxpr) if p not in PLUGIN_REGISTRY]
+    if missing:
+        raise ExportError(f"cannot export to ONNX: jax2onnx {_version('jax2onnx')} has no conversion for the JAX "
+                          f"primitive{'s' if len(missing) > 1 else ''} {', '.join(map(repr, missing))}")
+
+
+@contextlib.contextmanager
+def _quiet_converter():
+    """jax2onnx and onnx_ir log a warning per skipped optional plugin and per untyped constant: debug noise."""
+    loggers = [logging.getLogger(n) for n in ("jax2onnx", "onnx_ir", "onnxscript")]
+    levels = [lg.level for lg in loggers]
+    for lg in loggers:
+        lg.setLevel(logging.ERROR)
+    try:
+        yield
+    finally:
+        for lg, lv in zip(loggers, levels):
+            lg.setLevel(lv)
+
+
+def export_onnx(ck, height: int, width: int, batch: int = 1):
+    """``(onnx.ModelProto, metadata)``: the eval-mode network of a :class:`prjax.checkpoint.Checkpoint` as an
+    ONNX graph for frames of ``height`` x ``width`` (see :func:`onnx_spec`; the weights are stored in the
+    graph). Inputs ``rgb`` (B, h, w, 3) in [0, 1], ``sparse`` (B, h, w, 1) metres (0 = none) and, with
+    ``model.prior_fill="linear"``, ``prior`` (B, h, w, 1) metres (:func:`onnx_inputs` computes it); outputs
+    ``depth`` (B, h, w, 1) metres and, for PR-Net, ``confidence`` (B, h, w, 1). B = ``batch``, h and w are fixed
+    (jax2onnx 0.17's Pad conversion cannot take a symbolic batch dimension)."""
+    jax2onnx, onnx = _onnx_packages()
+    spec = onnx_spec(ck.config.model, height, width)
+    model, mc, variables = ck.model, ck.config.model, ck.variables
+    names, outs = spec["inputs"], spec["outputs"]
+
+    def graph(*xs):
+        a = dict(zip(names, xs))
+        out = forward(model, mc, variables, a["rgb"], a["sparse"], prior_dense=a.get("prior"))
+        return tuple(out[k] for k in outs)
+
+    b = int(batch)
+    if b < 1:
+        raise UsageError(f"--batch must be positive, got {b}")
+    channels = {"rgb": 3, "sparse": 1, "prior": 1}
+    specs = [jax.ShapeDtypeStruct((b, spec["height"], spec["width"], channels[n]), jnp.float32) for n in names]
+    flat = _flat_jaxpr(graph, specs)
+    check_onnx_support(flat.jaxpr)
+    with _quiet_converter():
+        try:
+            proto = jax2onnx.to_onnx(lambda *xs: jax.core.eval_jaxpr(flat.jaxpr, flat.consts, *xs), specs,
+                                     model_name=f"prjax_{mc.name}", opset=ONNX_OPSET, return_mode="proto",
+                                     input_names=names, output_names=outs)
+        except NotImplementedError as e:   # a conversion the plugin of a known primitive lacks
+            raise ExportError(f"cannot export to ONNX: {str(e).splitlines()[0]}") from e
+    meta = {
+        "format": ONNX_FORMAT, "version": ONNX_VERSION, **spec,
+        "model": mc.name, "num_planes": int(mc.num_planes), "plane_setup": mc.plane_setup,
+        "batch": b,
+        "units": {"rgb": "float32 in [0, 1]", "sparse": "float32 metres, 0 = no measurement",
+                  "prior": "float32 metres: prjax.baselines.linear_fill of the sparse input",
+                  "depth": "float32 metres, > 0", "confidence": "float32, max softmax probability in [1/D, 1]"},
+        "checkpoint": str(ck.path), "step": int(ck.step), "opset": ONNX_OPSET,
+        "jax_version": jax.__version__, "jax2onnx_version": _version("jax2onnx"),
+        "config": config_to_dict(ck.config),
+    }
+    proto.doc_string = (f"prjax {mc.name} (step {ck.step}): inputs {', '.join(names)} NHWC float32, outputs "
+                        f"{', '.join(outs)}; metres; batch {b}, {spec['height']}x{spec['width']}")
+    entry = proto.metadata_props.add()
+    entry.key, entry.value = ONNX_METADATA_KEY, json.dumps(meta, default=str)
+    return proto, meta
+
+
+def save_onnx(path, proto) -> pathlib.Path:
+    """Write ``proto`` as one .onnx file (weights inside), via ``<path>.tmp`` renamed when complete (a failed
+    write leaves no partial file, an earlier file at ``path`` stays as it was)."""
+    _, onnx = _onnx_packages()
+    p = absolute(path)
+    tmp = p.with_name(p.name + ".tmp")
+    done = False
+    try:
+        p.parent.mkdir(parents=True, exist_ok=True)
+        onnx.save_model(proto, str(tmp))
+        tmp.replace(p)
+        done = True
+    except OSError as e:
+        raise OutputError(f"cannot write the export {p}: {e}") from e
+    finally:
+        if not done:
+            with contextlib.suppress(OSError):
+                tmp.unlink(missing_ok=True)
+    return p
+
+
+def _batched(rgb, sparse):
+    rgb = np.asarray(rgb, np.float32)
+    sparse = np.asarray(sparse, np.float32)
+    if rgb.ndim == 3:
+        rgb, sparse = rgb[None], sparse[None]
+    if sparse.ndim == 3:
+        sparse = sparse[..., None]
+    if rgb.ndim != 4 or rgb.shape[-1] != 3 or sparse.shape != rgb.shape[:3] + (1,):
+        raise ValueError(f"rgb must be (B, H, W, 3) or (H, W, 3) and sparse the same (B, H, W[, 1]); got "
+                         f"{rgb.shape} and {sparse.shape}")
+    return rgb, sparse
+
+
+def onnx_inputs(meta: dict, rgb, sparse) -> dict:
+    """The host side of an ONNX export, before the graph (numpy, OpenCV, SciPy): frames ``rgb`` (B, H, W, 3)
+    in [0, 1] and ``sparse`` (B, H, W, 1) metres -> the graph's feeds. With ``inference_max_side`` the frames
+    go to the working size (:func:`prjax.model.resize_inputs`: RGB area-averaged, each point to the pixel it
+    falls in); with ``prior_fill="linear"`` the ``prior`` input is the Delaunay linear interpolation of the
+    points (:func:`prjax.model.prior_dense_for`). The same steps as :func:`prjax.model.inference_fn`.
+    A frame whose working size is not the graph's is refused (ValueError)."""
+    rgb, sparse = _batched(rgb, sparse)
+    h, w = rgb.shape[1:3]
+    size = working_size(h, w, int(meta.get("inference_max_side") or 0))
+    want = (int(meta["height"]), int(meta["width"]))
+    if size != want:
+        via = f" (working size {size[0]}x{size[1]})" if size != (h, w) else ""
+        raise ValueError(f"this ONNX export runs at {want[0]}x{want[1]} (exported for {meta['frame_height']}x"
+                         f"{meta['frame_width']} frames; height and width are fixed); got {h}x{w} frames{via}: "
+                         f"export again with --height {h} --width {w}")
+    if size != (h, w):
+        rgb, sparse = resize_inputs(rgb, sparse, size)
+    feeds = {"rgb": rgb, "sparse": sparse}
+    if "prior" in meta["inputs"]:
+        feeds["prior"] = prior_dense_for(sparse)
+    return feeds
+
+
+def onnx_outputs(meta: dict, outputs, frame_size) -> dict:
+    """The host side after the graph: its outputs (a list in ``meta["outputs"]`` order, or a dict) as a dict,
+    resized back to ``frame_size`` = (H, W) when the graph ran at a working size (bilinear,
+    :func:`prjax.model.resize_outputs`)."""
+    out = dict(outputs) if isinstance(outputs, dict) else dict(zip(meta["outputs"], outputs))
+    out = {k: np.asarray(v) for k, v in out.items()}
+    if tuple(frame_size) != (int(meta["height"]), int(meta["width"])):
+        out = resize_outputs(out, tuple(frame_size))
+    return out
+
+
+def read_onnx_metadata(path) -> dict:
+    """The JSON metadata of a prjax .onnx file (needs only the ``onnx`` package)."""
+    _, onnx = _onnx_packages()
+    p = absolute(path)
+    if not p.is_file():
+        raise FileNotFoundError(f"no ONNX model at {p}")
+    try:
+        model = onnx.load_model(str(p), load_external_data=False)
+    except Exception as e:  # noqa: BLE001 -- protobuf raises its own DecodeError
+        raise ValueError(f"{p} is not an ONNX model ({type(e).__name__}: {e})") from e
+    props = {m.key: m.value for m in model.metadata_props}
+    if ONNX_METADATA_KEY not in props:
+        raise ValueError(f"{p} is an ONNX model but not a prjax export (no '{ONNX_METADATA_KEY}' metadata)")
+    return json.loads(props[ONNX_METADATA_KEY])
+
+
+class OnnxModel:
+    """A prjax .onnx file in ONNX Runtime with its host-side steps: ``model(rgb, sparse) -> dict`` of numpy
+    arrays at the frame's size (``depth`` metres, ``confidence``), as :func:`prjax.model.inference_fn` gives,
+    for frames (B, H, W, 3) / (B, H, W, 1) of any batch size B (or one frame without the batch axis).
+
+    ``threads``: ONNX Runtime's intra-op threads (default: its own choice, all cores)."""
+
+    def __init__(self, path, threads: int | None = None):
+        try:
+            import onnxruntime as ort  # noqa: PLC0415 -- optional
+        except ImportError as e:
+            raise ExportError(f"running an ONNX export needs onnxruntime: {ONNX_INSTALL}") from e
+        p = absolute(path)
+        self.metadata = read_onnx_metadata(p)
+        opts = ort.SessionOptions()
+        opts.log_severity_level = 3
+        if threads:
+            opts.intra_op_num_threads = int(threads)
+            opts.inter_op_num_threads = 1
+        self.session = ort.InferenceSession(str(p), opts, providers=["CPUExecutionProvider"])
+        self.height, self.width = int(self.metadata["height"]), int(self.metadata["width"])
+
+    def run(self, feeds: dict) -> list:
+        """The graph alone: feeds at the graph's size -> outputs in ``metadata["outputs"]`` order."""
+        return self.session.run(self.metadata["outputs"], feeds)
+
+    def __call__(self, rgb, sparse) -> dict:
+        """Any number of frames: run in chunks of the graph's fixed batch (the last one padded with copies of
+        its last frame, dropped again)."""
+        rgb, sparse = _batched(rgb, sparse)
+        feeds = onnx_inputs(self.metadata, rgb, sparse)
+        b, n = int(self.metadata.get("batch", 1)), rgb.shape[0]
+        chunks = []
+        for lo in range(0, n, b):
+            part = {k: v[lo:lo + b] for k, v in feeds.items()}
+            short = b - len(part["rgb"])
+            if short:
+                part = {k: np.concatenate([v] + [v[-1:]] * short) for k, v in part.items()}
+            chunks.append([o[:b - short] for o in self.run(part)])
+        outs = [np.concatenate(c) for c in zip(*chunks)]
+        return onnx_outputs(self.metadata, outs, rgb.shape[1:3])
 
 
 if __name__ == "__main__":
