@@ -64,7 +64,20 @@ CONFIG_FILE = "config.json"
 STEP_FOLDERS = ("checkpoints", "best")
 # Shipped weights (pretrained/<name>/: config.json + checkpoints/<step>/ with params and batch_stats only):
 # ``--checkpoint pretrained/indoor`` or just ``--checkpoint indoor`` finds them from any directory.
-PRETRAINED_DIR = pathlib.Path(__file__).resolve().parents[1] / "pretrained"
+
+
+def _pretrained_dir() -> pathlib.Path:
+    """Where the shipped models are: the package data ``prjax/pretrained/`` of a regular install or wheel
+    (pyproject.toml maps the repository's ``pretrained/`` there), else ``<repository>/pretrained/`` when prjax
+    runs from its source tree (a checkout or an editable install)."""
+    package = pathlib.Path(__file__).resolve().parent
+    installed, source = package / "pretrained", package.parent / "pretrained"
+    if installed.is_dir() or not (package.parent / "pyproject.toml").is_file():
+        return installed
+    return source
+
+
+PRETRAINED_DIR = _pretrained_dir()
 # config.model fields that may differ between a checkpoint and the resuming run or the
 # evaluating config (they do not change the parameters or what the outputs mean).
 COMPATIBLE_MODEL_FIELDS = ("dtype", "prior_fill", "inference_max_side")
@@ -500,14 +513,14 @@ def resolve_checkpoint(path, which: str = "best") -> tuple[pathlib.Path, pathlib
 
 
 def pretrained_names() -> list[str]:
-    """The models shipped in the repository's ``pretrained/`` folder."""
+    """The names of the shipped models (the folders of :data:`PRETRAINED_DIR` with a config.json)."""
     if not PRETRAINED_DIR.is_dir():
         return []
     return sorted(d.name for d in PRETRAINED_DIR.iterdir() if (d / CONFIG_FILE).is_file())
 
 
 def is_shipped(path) -> bool:
-    """Whether ``path`` lies in the repository's ``pretrained/`` folder (never written to by a command)."""
+    """Whether ``path`` lies in the shipped models' folder :data:`PRETRAINED_DIR` (never written to by a command)."""
     try:
         absolute(path).resolve().relative_to(PRETRAINED_DIR)
         return True

@@ -43,3 +43,16 @@ def test_the_default_is_in_effect_in_this_process():
                                                           dimension_numbers=("NHWC", "HWIO", "NHWC")))
     hlo = f.lower(x, k).compile().as_text()
     assert "convolution" in hlo and "ynn_fusion" not in hlo
+
+
+def test_pyproject_lists_every_package():
+    """pyproject.toml lists the packages (a package-dir mapping puts pretrained/ in as prjax.pretrained, which a
+    packages.find result cannot take): every folder of prjax/ with an __init__.py must be in the list."""
+    import pathlib
+    import tomllib
+
+    repo = pathlib.Path(__file__).resolve().parents[1]
+    cfg = tomllib.loads((repo / "pyproject.toml").read_text())["tool"]["setuptools"]
+    found = {".".join(p.parent.relative_to(repo).parts) for p in (repo / "prjax").rglob("__init__.py")}
+    assert set(cfg["packages"]) == found | {"prjax.pretrained"}
+    assert cfg["package-dir"] == {"prjax.pretrained": "pretrained"}

@@ -1,7 +1,10 @@
 """The shipped model (pretrained/indoor): found by name from any directory, intact (its checksum), never
 written to by a command, and better than linear interpolation on the shared real NYU frames at both
-resolutions of issue 14 (the bar it was shipped for; skipped without ../shared/realdata)."""
+resolutions of issue 14 (the bar it was shipped for; skipped without ../shared/realdata), and part of
+a regular (not editable) install."""
 import json
+import os
+import pathlib
 
 import jax
 import numpy as np
@@ -74,3 +77,64 @@ def test_ship_writes_a_slim_loadable_copy_and_never_overwrites(tiny_workdir, tmp
     assert size(out / "checkpoints") < 0.5 * size(orig.path)          # no optimiser state
     code, _, err = call_main(ship.main, argv, capsys)
     assert code == 2 and "never overwritten" in err
+
+
+@pytest.mark.slow
+def test_a_regular_install_finds_the_shipped_model_from_any_folder(tmp_path):
+    """``pip install .`` (not editable, the wheel pip builds from the source tree) into a fresh virtual
+    environment ships pretrained/ as package data: from another folder ``prjax-predict --checkpoint indoor``
+    finds and runs the installed copy, an unknown name lists the shipped models, a local folder of that name
+    still wins, and the installed model is not written to. prjax's dependencies are borrowed from this test's
+    environment (a .pth line), so that only prjax itself is installed (no download but pip's build backend)."""
+    import site
+    import subprocess
+    import sys
+    import textwrap
+
+    import cv2
+
+    repo = pathlib.Path(__file__).resolve().parents[1]
+    venv = tmp_path / "venv"
+    subprocess.run([sys.executable, "-m", "venv", venv], check=True, timeout=300)
+    py = venv / "bin" / "python"
+    purelib = subprocess.run([py, "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"], check=True,
+                             capture_output=True, text=True).stdout.strip()
+    (pathlib.Path(purelib) / "_prjax_test_deps.pth").write_text("\n".join(site.getsitepackages()) + "\n")
+    r = subprocess.run([py, "-m", "pip", "install", "-q", "--no-deps", "--disable-pip-version-check", repo],
+                       capture_output=True, text=True, timeout=900)
+    assert r.returncode == 0, r.stderr[-3000:]
+    installed = pathlib.Path(purelib) / "prjax" / "pretrained" / "indoor"
+    assert (installed / "config.json").is_file() and (installed / "MODEL.md").is_file()
+    assert sum(p.stat().st_size for p in installed.rglob("*") if p.is_file()) > 50e6          # the weights
+
+    elsewhere = tmp_path / "elsewhere"
+    (elsewhere / "rgb").mkdir(parents=True)
+    (elsewhere / "sparse").mkdir()
+    rng = np.random.default_rng(0)
+    cv2.imwrite(str(elsewhere / "rgb" / "f0.png"), rng.integers(0, 255, (32, 48, 3), dtype=np.uint8))
+    np.save(elsewhere / "sparse" / "f0.npy", np.where(rng.random((32, 48)) < 0.1, rng.uniform(1, 5, (32, 48)), 0)
+            .astype(np.float32))
+    env = {**os.environ, "PRJAX_JAX_CACHE": str(repo / ".jax_cache")}
+    before = sorted((p.relative_to(installed), p.stat().st_mtime_ns) for p in installed.rglob("*"))
+
+    def run(*argv):
+        return subprocess.run([str(a) for a in argv], cwd=elsewhere, env=env, capture_output=True, text=True,
+                              timeout=900)
+
+    where = run(py, "-c", textwrap.dedent("""
+        import prjax, prjax.checkpoint as c
+        ck = c.load_for_inference(c.absolute("indoor"))
+        print(prjax.__file__, c.PRETRAINED_DIR, c.pretrained_names(), ck.workdir, c.is_shipped(ck.path))"""))
+    assert where.returncode == 0, where.stderr[-3000:]
+    assert where.stdout.split() == [str(pathlib.Path(purelib) / "prjax" / "__init__.py"), str(installed.parent),
+                                    "['indoor']", str(installed), "True"]
+    predict = [venv / "bin" / "prjax-predict", "--rgb", "rgb", "--sparse", "sparse", "--no_panels", "--quiet"]
+    r = run(*predict, "--checkpoint", "indoor", "--out", "pred")
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert (elsewhere / "pred" / "f0.npy").is_file() and (np.load(elsewhere / "pred" / "f0.npy") > 0).all()
+    r = run(*predict, "--checkpoint", "outdoor", "--out", "pred2")
+    assert r.returncode == 2 and f"checkpoint not found: {elsewhere / 'outdoor'} (shipped models: indoor)" in r.stderr
+    (elsewhere / "indoor").mkdir()                                     # a local folder of that name wins
+    r = run(*predict, "--checkpoint", "indoor", "--out", "pred3")
+    assert r.returncode == 2 and f"{elsewhere / 'indoor'} is not a prjax checkpoint" in r.stderr, r.stderr
+    assert sorted((p.relative_to(installed), p.stat().st_mtime_ns) for p in installed.rglob("*")) == before
