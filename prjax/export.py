@@ -37,6 +37,20 @@ Loading needs only jax, numpy and the standard library::
     out = exp.call(weights, rgb, sparse)        # dict: depth (b, H, W, 1), ...
 
 :func:`load_exported` does exactly that. The command line is :mod:`prjax.tools.export`.
+
+**ONNX** (``--format onnx``, :func:`export_onnx`): the same eval-mode network as one ONNX graph (opset 23)
+with the weights inside, for ONNX Runtime / TensorRT, through the converter jax2onnx (optional packages,
+:data:`ONNX_INSTALL`). How: the network is traced with the export-only formulations of
+:mod:`prjax.portable`, every call inlined and every equation on weights alone computed at export time
+(:func:`_flat_jaxpr`); :func:`check_onnx_support` names any primitive the converter lacks; jax2onnx
+converts the flat jaxpr with its primitive plugins only. Inputs ``rgb`` (B, h, w, 3) in [0, 1], ``sparse``
+(B, h, w, 1) metres and, with ``model.prior_fill="linear"``, ``prior`` (B, h, w, 1) metres; outputs
+``depth`` (B, h, w, 1) metres and (PR-Net) ``confidence``. B, h and w are **fixed** (``--batch``, the frame
+size or its working size with ``model.inference_max_side``). The JSON metadata (sizes, inputs, the config)
+is the model's ``metadata_props["prjax"]`` (:func:`read_onnx_metadata`). What the graph does not compute
+runs on the host, in numpy / OpenCV / SciPy with the functions :func:`prjax.model.inference_fn` uses:
+:func:`onnx_inputs` (working-size resize, the linear prior) and :func:`onnx_outputs` (resize back);
+:class:`OnnxModel` runs a file in ONNX Runtime with both.
 """
 from __future__ import annotations
 
@@ -310,6 +324,7 @@ def _fold_constants(closed):
             known.update((v, n) for v, n in zip(eqn.outvars, sizes) if not isinstance(v, jax.extend.core.DropVar))
         else:
             rest.append(eqn)
+
     def is_known(v):
         return not isinstance(v, jax.extend.core.Literal) and v in known
 
@@ -520,7 +535,8 @@ class OnnxModel:
     arrays at the frame's size (``depth`` metres, ``confidence``), as :func:`prjax.model.inference_fn` gives,
     for frames (B, H, W, 3) / (B, H, W, 1) of any batch size B (or one frame without the batch axis).
 
-    ``threads``: ONNX Runtime's intra-op threads (default: its own choice, all cores)."""
+    ``threads``: ONNX Runtime's intra-op threads (default: its own choice, all cores). The session runs without
+    ONNX Runtime's memory-pattern pre-allocation (``enable_mem_pattern=False``)."""
 
     def __init__(self, path, threads: int | None = None):
         try:
@@ -531,6 +547,7 @@ class OnnxModel:
         self.metadata = read_onnx_metadata(p)
         opts = ort.SessionOptions()
         opts.log_severity_level = 3
+        opts.enable_mem_pattern = False   # half the peak memory at 1216x352, same speed (bench/RESULTS.md)
         if threads:
             opts.intra_op_num_threads = int(threads)
             opts.inter_op_num_threads = 1
