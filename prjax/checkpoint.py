@@ -43,6 +43,7 @@ the Flax module and its variables, checked against the network the config descri
 """
 from __future__ import annotations
 
+import copy
 import dataclasses
 import errno
 import hashlib
@@ -92,6 +93,9 @@ PRETRAINED_DIR = _pretrained_dir()
 # config.model fields that may differ between a checkpoint and the resuming run or the
 # evaluating config (they do not change the parameters or what the outputs mean).
 COMPATIBLE_MODEL_FIELDS = ("dtype", "prior_fill", "inference_max_side")
+# Model fields that add a part to a network: config.init_from may start a network with it from one without
+# it (the new part's parameters start from their initialisation; checkpoint.load_init_variables).
+ADDED_MODEL_FIELDS = ("prior_gate",)
 # Fields a resumed run may not change: the saved data-iterator position counts batches of this
 # size in the order this seed draws (other changes are allowed and recorded with their step).
 RESUME_FIXED_FIELDS = ("batch_size", "seed")
@@ -513,8 +517,12 @@ def config_differences(old: dict, new: dict) -> dict:
 
 
 def model_differences(old: dict, new: dict) -> dict:
-    """The ``model.*`` differences that change the network (all but :data:`COMPATIBLE_MODEL_FIELDS`)."""
-    return {k: v for k, v in config_differences(old, new).items()
+    """The ``model.*`` differences that change the network (all but :data:`COMPATIBLE_MODEL_FIELDS`). Both sides
+    are read through the schema first (:func:`prjax.config.config_from_dict`), so a field added to prjax
+    after a checkpoint was saved counts with its default, not as a difference."""
+    def schema(d):
+        return {"model": config_to_dict(config_from_dict({"model": d.get("model", {})}))["model"]}
+    return {k: v for k, v in config_differences(schema(old), schema(new)).items()
             if k.startswith("model.") and k[len("model."):] not in COMPATIBLE_MODEL_FIELDS}
 
 
@@ -757,26 +765,49 @@ def load_checkpoint(path, config=None, which: str = "best") -> Checkpoint:
     return Checkpoint(path=step_dir, workdir=workdir, step=int(step), config=cfg, model=model, variables=variables)
 
 
-def load_init_variables(path, config) -> tuple[dict, Checkpoint]:
+def load_init_variables(path, config) -> tuple[dict, Checkpoint, tuple]:
     """``config.init_from``: the parameters and BatchNorm statistics to fine-tune from -> (variables as host
-    arrays, the :class:`Checkpoint` they came from). ``path`` is a work directory (its best checkpoint, or
-    its latest without best/), a step directory or a shipped model's name. The network must be the one
-    ``config.model`` describes: a field that differs (other than :data:`COMPATIBLE_MODEL_FIELDS`) is one
-    :class:`ConfigError` line naming it; shapes are checked too (:func:`check_tree`)."""
+    arrays, the :class:`Checkpoint` they came from, the :data:`ADDED_MODEL_FIELDS` this config switches on).
+    ``path`` is a work directory (its best checkpoint, or its latest without best/), a step directory or a
+    shipped model's name. The network must be the one ``config.model`` describes: a field that differs (other
+    than :data:`COMPATIBLE_MODEL_FIELDS`) is one :class:`ConfigError` line naming it, except a part of
+    :data:`ADDED_MODEL_FIELDS` the checkpoint lacks and the config adds (its parameters start from their
+    initialisation, :func:`merge_variables`); shapes are checked too (:func:`check_tree`)."""
     step_dir, workdir, _ = resolve_checkpoint(path)
     saved = load_config_dict(workdir) if workdir is not None else None
+    source, added = config, ()
     if saved is not None:
         diffs = model_differences({"model": saved.get("model", {})}, {"model": config_to_dict(config)["model"]})
+        added = tuple(k for k, (a, b) in diffs.items() if k[len("model."):] in ADDED_MODEL_FIELDS and not a and b)
+        diffs = {k: v for k, v in diffs.items() if k not in added}
         if diffs:
             lines = "; ".join(f"{k} is {a!r} there and {b!r} here" for k, (a, b) in diffs.items())
             raise ConfigError(f"init_from={path}: fine-tuning starts from that network, but {lines}; set the "
                               f"same value{'s' if len(diffs) > 1 else ''} (--config.{next(iter(diffs))}=...) or "
                               "train from scratch (init_from='')")
+        if added:
+            source = copy.deepcopy(config)
+            for k in added:
+                source.model[k[len("model."):]] = False
     try:
-        ck = load_checkpoint(step_dir, config)
+        ck = load_checkpoint(step_dir, source)
     except CheckpointError as e:
         raise ConfigError(f"init_from={path}: {e}") from e
-    return jax.device_get(ck.variables), ck
+    return jax.device_get(ck.variables), ck, added
+
+
+def merge_variables(fresh, loaded):
+    """``fresh`` (a network's initial variables) with every array of ``loaded`` put in its place (same path,
+    same shape: :func:`check_tree` has checked the rest); arrays only ``fresh`` has keep their initial values
+    (the parts :data:`ADDED_MODEL_FIELDS` add)."""
+    if not isinstance(fresh, dict):
+        return loaded
+    out = dict(fresh)
+    for k, v in loaded.items():
+        if k not in fresh:
+            raise CheckpointError(f"init_from: the checkpoint has a part {k!r} this network lacks")
+        out[k] = merge_variables(fresh[k], v)
+    return out
 
 
 def load_for_inference(checkpoint, config_path=None, overrides: Sequence[str] = (),

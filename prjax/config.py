@@ -97,6 +97,7 @@ def base_config() -> ml_collections.ConfigDict:
     c.model.prior = "none"            # "none" (the paper) | "pyramid": a dense push-pull interpolation of the
                                       # sparse points as a fourth input (prjax/prior.py, pretrained/RESEARCH.md)
     c.model.prior_skip = False        # with a prior: the heads start from it and learn corrections (prjax/model.py)
+    c.model.prior_gate = False        # with a prior: depth = prior + g (PR read-out - prior), a learned per-pixel g
     c.model.prior_fill = "pushpull"   # what feeds the prior branch: "pushpull" (in the graph) | "linear" (the
                                       # Delaunay interpolation, on the host: in the data pipeline when training)
     # an inference-time setting (it does not change the parameters; prjax.model.inference_fn):
@@ -308,6 +309,7 @@ def validate_config(config: ml_collections.ConfigDict, *, num_devices: int | Non
     need(m.prior in PRIORS, f"model.prior={m.prior!r}: expected one of {PRIORS}")
     need(m.prior == "none" or m.name == "prnet", f"model.prior={m.prior!r} needs model.name='prnet'")
     need(not m.prior_skip or m.prior != "none", "model.prior_skip=True needs a model.prior")
+    need(not m.prior_gate or m.prior != "none", "model.prior_gate=True needs a model.prior")
     need(m.prior_fill in PRIOR_FILLS, f"model.prior_fill={m.prior_fill!r}: expected one of "
          f"{PRIOR_FILLS}")
     need(m.prior_fill == "pushpull" or m.prior == "pyramid",

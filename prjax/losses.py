@@ -5,6 +5,8 @@
     L_P = lambda H(P_gt, l) + H(P_gt, l_refined)                   (cross-entropy, lambda = ce_weight)
     L_R = c * |r_gt - r_pred|                                      (confidence-weighted L1 on the residual)
 
+(prjax's option ``model.prior_gate`` adds ``L_G``, an L1 on the gated depth: :func:`add_gate_loss`.)
+
 ``(P_gt, r_gt) = prjax.pr.encode(gt, planes)``. Every term is a mean over the
 pixels with valid ground truth (``gt > 0``); a batch without any valid pixel
 gives 0 for every term (finite, with finite zero gradients), not NaN.
@@ -144,6 +146,16 @@ def _pr_loss(depth, logits, refined, r_pred, gt, planes, ce_weight, r_target, nu
     terms = {"loss": loss, "depth_l1": depth_l1, "ce": ce, "ce_refined": ce_refined,
              "residual": residual}
     return loss, terms
+
+
+def add_gate_loss(loss, terms: dict, depth, gt):
+    """``model.prior_gate`` (prjax's option): ``loss + L_G``, ``L_G = |D_gt - D|`` on the gated depth
+    ``D = prior + g (D_pred - prior)`` (the paper's loss above trains the PR read-out ``D_pred`` itself; L_G
+    trains the per-pixel blend ``g``, and through it the read-out where ``g`` > 0). ``terms`` gains
+    ``gate_l1`` and the new ``loss``."""
+    gate_l1 = regression_loss({"depth": depth}, gt)[0]
+    total = loss + gate_l1
+    return total, dict(terms, gate_l1=gate_l1, loss=total)
 
 
 def regression_loss(outputs: dict, gt):

@@ -123,15 +123,17 @@ def prepare_inputs(rgb, sparse, planes):
             _pad(residual_map.astype(jnp.float32), ph, pw, "constant"))
 
 
-def prior_inputs(sparse, planes, dense=None):
+def prior_inputs(sparse, planes, dense=None, with_depth: bool = False):
     """The dense prior of ``sparse`` (:func:`prjax.prior.pyramid_fill`) in PR form: one-hot plane (D),
     residual (1) and support (1) channels, (B, H, W, D + 2) float32 (a sample without points: zeros, support 1).
     ``dense`` (B, H, W, 1), if given, replaces the push-pull depth (``model.prior_fill="linear"``: the
-    host's Delaunay interpolation, :func:`prior_dense_for`); the support channel stays push-pull's."""
+    host's Delaunay interpolation, :func:`prior_dense_for`); the support channel stays push-pull's.
+    ``with_depth``: also return the prior's depth (B, H, W, 1)."""
     pushpull, support = prior_lib.pyramid_fill(sparse)
     dense = pushpull if dense is None else dense.astype(jnp.float32)
     mask, res = pr.sparse_to_inputs(dense, planes)
-    return jnp.concatenate([mask, res, support], axis=-1)
+    x = jnp.concatenate([mask, res, support], axis=-1)
+    return (x, dense) if with_depth else x
 
 
 class Decoder(nn.Module):
@@ -165,6 +167,8 @@ class PRNet(nn.Module):
     prior: str = "none"                 # "none" (the paper) | "pyramid" (prjax/prior.py)
     prior_skip: bool = False            # heads start from the prior: (filtered) logits + a * onehot(prior plane),
                                         # residual tanh(x + atanh(2 r_prior)) / 2, zero-initialised heads
+    prior_gate: bool = False            # depth = prior + g (PR read-out - prior), g = sigmoid(head_g) per pixel,
+                                        # head_g zero-initialised (g = 1/2): where to trust the read-out
 
     @nn.compact
     def __call__(self, rgb, sparse, planes, train: bool, prior_dense=None):
@@ -178,7 +182,7 @@ class PRNet(nn.Module):
             ConvBNReLU(8, dtype=self.dtype, name="residual_in")(res_p, train),
         ]
         if self.prior == "pyramid":
-            prior_x = prior_inputs(sparse, planes, prior_dense)
+            prior_x, prior_depth = prior_inputs(sparse, planes, prior_dense, with_depth=True)
             feats.append(ConvBNReLU(8, dtype=self.dtype, name="prior_in")(
                 _pad(prior_x, _pad_amount(h), _pad_amount(w), "constant"), train))
         x = jnp.concatenate(feats, axis=-1)
@@ -205,7 +209,11 @@ class PRNet(nn.Module):
         r_pred = 0.5 * jnp.tanh(r_x)
 
         d = depth_lib.predict_depth(refined, r_pred, planes)
-        return dict(d, logits=logits, refined_logits=refined, residual=r_pred)
+        out = dict(d, logits=logits, refined_logits=refined, residual=r_pred)
+        if self.prior == "pyramid" and self.prior_gate:    # prjax's option: a per-pixel blend with the prior
+            gate = nn.sigmoid(_conv(1, self.dtype, "head_g", zero_init=True)(feat_r).astype(jnp.float32)[:, :h, :w])
+            out.update(pr_depth=d["depth"], gate=gate, depth=prior_depth + gate * (d["depth"] - prior_depth))
+        return out
 
 
 class RegressionNet(nn.Module):
@@ -249,14 +257,20 @@ def _prnet(model_config, dtype, conv_impl) -> nn.Module:
     return PRNet(num_planes=int(model_config.num_planes), use_guided_filter=bool(model_config.guided_filter),
                  gf_radius=int(model_config.gf_radius), gf_eps=float(model_config.gf_eps), dtype=dtype,
                  conv_impl=conv_impl, prior=str(model_config.get("prior", "none")),
-                 prior_skip=bool(model_config.get("prior_skip", False)))
+                 prior_skip=bool(model_config.get("prior_skip", False)),
+                 prior_gate=bool(model_config.get("prior_gate", False)))
 
 
 def _prnet_loss(outputs, gt, planes, loss_config, model_config):
-    return losses.pr_loss(outputs, gt, planes, num_planes=int(model_config.num_planes),
-                          ce_weight=float(loss_config.ce_weight), use_confidence=bool(loss_config.use_confidence),
-                          residual_from_depth=str(loss_config.get("residual_from_depth", "all")),
-                          residual_target=str(loss_config.get("residual_target", "nearest_plane")))
+    pr_outputs = dict(outputs, depth=outputs["pr_depth"]) if "pr_depth" in outputs else outputs
+    loss, terms = losses.pr_loss(pr_outputs, gt, planes, num_planes=int(model_config.num_planes),
+                                 ce_weight=float(loss_config.ce_weight),
+                                 use_confidence=bool(loss_config.use_confidence),
+                                 residual_from_depth=str(loss_config.get("residual_from_depth", "all")),
+                                 residual_target=str(loss_config.get("residual_target", "nearest_plane")))
+    if "pr_depth" in outputs:           # model.prior_gate: the blend is trained by L1 on the final depth
+        loss, terms = losses.add_gate_loss(loss, terms, outputs["depth"], gt)
+    return loss, terms
 
 
 def _regression(model_config, dtype, conv_impl) -> nn.Module:

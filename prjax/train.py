@@ -277,6 +277,8 @@ def eval_step(state: TrainState, batch, *, model_config, max_depth=None):
         preds["argmax_decode"] = pr.decode(outputs["plane_index"], outputs["residual"], planes)
     else:
         preds["regression"] = depth
+    if "pr_depth" in outputs:     # model.prior_gate: the read-out before the blend with the prior
+        preds["pr_ungated"] = outputs["pr_depth"].astype(jnp.float32)
     if "prior" in batch:     # model.prior_fill="linear": the linear interpolation the network starts from
         preds["linear_prior"] = batch["prior"]
     valid = sparse > 0
@@ -692,8 +694,9 @@ class Run:
                 self.say(f"no readable checkpoint in {workdir}/checkpoints; starting from scratch")
         if self.resumed_from is None and config.init_from:
             init_vars = init_vars or self.load_init_from()
-            host_state = host_state.replace(params=init_vars["params"],
-                                            batch_stats=init_vars.get("batch_stats", host_state.batch_stats))
+            host_state = host_state.replace(
+                params=ckpt_lib.merge_variables(host_state.params, init_vars["params"]),
+                batch_stats=ckpt_lib.merge_variables(host_state.batch_stats, init_vars.get("batch_stats", {})))
         self.best_rmse = min(self.best_rmse, self.ckpts.best_rmse())
         self.train_log = JsonlWriter(workdir / "train.jsonl", self.primary)
         self.val_log = JsonlWriter(workdir / "val.jsonl", self.primary)
@@ -715,9 +718,10 @@ class Run:
     def load_init_from(self) -> dict:
         """``config.init_from``: the parameters and BatchNorm statistics of a trained or shipped model to start
         from; the optimiser state, the step and the schedule start fresh (fine-tuning)."""
-        variables, ck = ckpt_lib.load_init_variables(self.config.init_from, self.config)
+        variables, ck, added = ckpt_lib.load_init_variables(self.config.init_from, self.config)
         self.say(f"initialised from {ck.path} (step {ck.step}): parameters and BatchNorm statistics; "
-                 "fresh optimiser and schedule")
+                 "fresh optimiser and schedule" + (f"; new parts ({', '.join(added)}) from their initialisation"
+                                                   if added else ""))
         return variables
 
     # ------------------------------------------------------------------ the loop

@@ -86,9 +86,14 @@ def test_max_side_runs_the_network_at_the_working_size(net):
 
 
 def test_training_refuses_the_inference_settings():
-    for fields in ({"model.prior_fill": "linear"}, {"model.inference_max_side": 256}):
-        with pytest.raises(ConfigError, match="inference-time settings"):
-            validate_config(config_with("pretrain_indoor", fields))
+    """The working size is an inference-time setting; the linear prior fill trains (the data pipeline computes
+    it, issue 21), but only for a model with a prior branch."""
+    with pytest.raises(ConfigError, match="inference-time setting"):
+        validate_config(config_with("pretrain_indoor", {"model.inference_max_side": 256}))
+    validate_config(config_with("pretrain_indoor", {"model.prior_fill": "linear"}))
+    with pytest.raises(ConfigError, match="needs model.prior='pyramid'"):
+        validate_config(config_with("pretrain_indoor", {"model.prior_fill": "linear", "model.prior": "none",
+                                                        "model.prior_skip": False}))
 
 
 @pytest.mark.parametrize("max_side", [0, 24], ids=["frame size", "working size"])
@@ -108,3 +113,32 @@ def test_points_beyond_the_models_range_keep_their_measured_values(net, max_side
     assert d[~at].max() <= float(np.asarray(hi)[0]) + 1e-4 < 11.0
     (rec,) = depth_lib.beyond_range(sparse, np.asarray(got["planes"]))
     assert rec["points"] == rec["of"] == int(at.sum()) and rec["share"] == 1.0
+
+
+def test_prior_gate_starts_as_the_half_blend_of_the_loaded_network_and_its_prior(net):
+    """model.prior_gate (a part config.init_from may add): a network without it, merged into a fresh gated
+    one (checkpoint.merge_variables), gives pr_depth = the ungated network's depth and, with head_g at zero,
+    depth = (prior + pr_depth) / 2; a part the network lacks is refused; an old config without the field
+    counts as the default (model_differences)."""
+    from prjax import checkpoint as ckpt_lib
+    from prjax import prior as prior_lib
+    from prjax.errors import CheckpointError
+
+    mc, model, variables, rgb, sparse = net
+    gated = model_lib.build_model(_with(mc, prior_gate=True))
+    planes = model_lib.planes_for(sparse, mc)
+    fresh = gated.init(jax.random.PRNGKey(1), rgb, sparse, planes, train=False)
+    merged = ckpt_lib.merge_variables(jax.device_get(fresh), jax.device_get(variables))
+    assert np.all(np.asarray(merged["params"]["head_g"]["kernel"]) == 0)
+    got = gated.apply(merged, rgb, sparse, planes, train=False)
+    ref = model.apply(variables, rgb, sparse, planes, train=False)
+    np.testing.assert_allclose(got["pr_depth"], ref["depth"], rtol=1e-5, atol=1e-5)
+    prior = np.asarray(prior_lib.pyramid_fill(sparse)[0])
+    np.testing.assert_allclose(got["depth"], 0.5 * (prior + np.asarray(ref["depth"])), rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(got["gate"], 0.5)
+    with pytest.raises(CheckpointError, match="'head_g'"):
+        ckpt_lib.merge_variables(jax.device_get(variables), jax.device_get(merged))
+    old = {"model": {k: v for k, v in mc.to_dict().items() if k != "prior_gate"}}
+    assert ckpt_lib.model_differences(old, {"model": mc.to_dict()}) == {}
+    assert ckpt_lib.model_differences(old, {"model": _with(mc, prior_gate=True).to_dict()}) == {
+        "model.prior_gate": (False, True)}

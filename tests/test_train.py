@@ -643,7 +643,7 @@ def test_init_from_starts_from_the_checkpoint_with_a_fresh_optimiser(base_run, t
     deltas = [float(np.max(np.abs(np.asarray(a) - np.asarray(b)))) for a, b in zip(src, got)]
     assert max(deltas) <= 3 * lr and max(deltas) > 0, max(deltas)        # 2 Adam steps of lr 1e-3 at most
     train = train_lib.read_jsonl(wd / "train.jsonl")
-    assert [r["step"] for r in train] == [1, 2] and train[0]["lr"] == lr   # a fresh schedule
+    assert [r["step"] for r in train] == [1, 2] and train[0]["lr"] == pytest.approx(lr)   # a fresh schedule
     assert json.loads((wd / "config.json").read_text())["init_from"] == str(base)
 
 

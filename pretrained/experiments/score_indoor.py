@@ -8,7 +8,8 @@ split of the folder / NYU datasets, points seeded by frame index).
     python pretrained/experiments/score_indoor.py CKPT [CKPT ...] [--which latest] [--sets holo,holo_lines,nyu228,nyu480]
         [--config.model.prior_fill=linear --config.model.inference_max_side=256]    -> JSON lines on stdout
 
-RMSE / MAE in metres (means over frames), ratio = network / linear interpolation. Baseline numbers
+RMSE / MAE in metres and delta1 (means over frames), ratio = network / linear interpolation ([RMSE, MAE,
+delta1] of linear interpolation and nearest neighbour alongside). Baseline numbers
 are cached in runs_exp/baselines_cache.json (they depend on the frames and points only).
 """
 import argparse
@@ -36,7 +37,7 @@ SETS = {
     "nyu228": ("nyu", REALDATA / "nyu", 228, 304, []),
     "nyu480": ("nyu", REALDATA / "nyu", 480, 640, []),
 }
-CACHE = REPO / "runs_exp" / "baselines_cache.json"
+CACHE = REPO / "runs_exp" / "baselines_cache_v2.json"
 
 
 def frames(name):
@@ -47,9 +48,12 @@ def frames(name):
 
 
 def err(pred, gt):
+    """(RMSE, MAE, delta1) over the valid ground truth."""
     m = gt > 0
-    e = np.asarray(pred, np.float64)[m] - gt[m]
-    return float(np.sqrt(np.mean(e * e))), float(np.mean(np.abs(e)))
+    p = np.maximum(np.asarray(pred, np.float64)[m], 1e-3)
+    e = p - gt[m]
+    d1 = float(np.mean(np.maximum(p / gt[m], gt[m] / p) < 1.25))
+    return float(np.sqrt(np.mean(e * e))), float(np.mean(np.abs(e))), d1
 
 
 def baselines(name, fr):
@@ -58,7 +62,7 @@ def baselines(name, fr):
         out = {}
         for m in ("linear", "nearest"):
             r = [err(bl.BASELINES[m](s["sparse"]).reshape(s["gt"].shape)[..., 0], s["gt"][..., 0]) for s in fr]
-            out[m] = [float(np.mean([x[0] for x in r])), float(np.mean([x[1] for x in r]))]
+            out[m] = [float(np.mean([x[k] for x in r])) for k in range(3)]
         cache[name] = out
         CACHE.parent.mkdir(exist_ok=True)
         CACHE.write_text(json.dumps(cache, indent=1))
@@ -83,9 +87,10 @@ def main(argv):
         for n, fr in sets.items():
             r = [err(np.asarray(fn(ck.variables, s["rgb"][None], s["sparse"][None])["depth"])[0, ..., 0],
                      s["gt"][..., 0]) for s in fr]
-            rmse, mae = float(np.mean([x[0] for x in r])), float(np.mean([x[1] for x in r]))
+            rmse, mae, d1 = (float(np.mean([x[k] for x in r])) for k in range(3))
             lin = base[n]["linear"]
-            rec[n] = {"rmse": round(rmse, 4), "mae": round(mae, 4), "rmse_ratio": round(rmse / lin[0], 3),
+            rec[n] = {"rmse": round(rmse, 4), "mae": round(mae, 4), "d1": round(d1, 4),
+                      "rmse_ratio": round(rmse / lin[0], 3),
                       "mae_ratio": round(mae / lin[1], 3), "linear": [round(x, 4) for x in lin],
                       "nearest": [round(x, 4) for x in base[n]["nearest"]]}
         rec["seconds"] = round(time.time() - t0, 1)

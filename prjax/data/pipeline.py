@@ -469,7 +469,8 @@ class BatchIterator:
                 self._queue.get_nowait()
         except queue.Empty:
             pass
-        self._thread.join(timeout=30)
+        if self._thread.ident is not None:          # started (a signal can land inside Thread.start)
+            self._thread.join(timeout=30)
         self._pool.shutdown(wait=True, cancel_futures=True)
         self._thread = None
         self._pool = None
