@@ -97,6 +97,7 @@ def base_config() -> ml_collections.ConfigDict:
     c.model.prior = "none"            # "none" (the paper) | "pyramid": a dense push-pull interpolation of the
                                       # sparse points as a fourth input (prjax/prior.py, pretrained/RESEARCH.md)
     c.model.prior_skip = False        # with a prior: the heads start from it and learn corrections (prjax/model.py)
+    c.model.prior_gate = False        # with a prior: depth = prior + g (PR read-out - prior), a learned per-pixel g
     c.model.prior_fill = "pushpull"   # what feeds the prior branch: "pushpull" (in the graph) | "linear" (the
                                       # Delaunay interpolation, on the host: in the data pipeline when training)
     # an inference-time setting (it does not change the parameters; prjax.model.inference_fn):
@@ -126,8 +127,14 @@ def base_config() -> ml_collections.ConfigDict:
     # folder data (prjax/data/folder.py: image/ or rgb/, gt/, optional sparse/, K.txt or intrinsics/):
     c.data.depth_scale = 256.0        # 16-bit depth PNG value per metre (1000 for millimetre PNGs)
     c.data.train_frames = ()          # training frames: names, 'first-last' ranges, globs; () = all but val_frames
-    c.data.val_frames = ()            # validation frames; () = all but train_frames (both (): every frame, twice)
+    c.data.val_frames = ()            # validation frames; () = all but train_frames (both (): every frame, in both)
     c.data.resize_long_side = 0       # > 0: frames resized first so their long side has this many pixels
+    # mixed training (prjax/data/pipeline.py Mixed): real frames of a folder added to the training split
+    c.data.mix_path = ""              # a folder of RGB-D frames (rgb/, gt/, K.txt: as folder data)
+    c.data.mix_frames = ()            # its frames to train on (names, ranges, globs; () = all)
+    c.data.mix_fraction = 0.0         # their share of every training epoch (0 = no mixing)
+    c.data.mix_depth_scale = 1000.0   # its 16-bit PNG value per metre
+    c.data.mix_resize_long_side = 0   # its frames resized first to this long side (0 = native)
     # synthetic training data made more like real frames (prjax/data/synthetic.py; pretrained/RESEARCH.md):
     c.data.sparse_density_range = (0.0, 0.0)  # (lo, hi) > 0: points per pixel, log-uniform per training frame
     c.data.sparse_patterns = ("uniform",)     # training patterns mixed per frame: uniform | scanlines | keypoints
@@ -312,6 +319,7 @@ def _check_model(config, need) -> None:
     need(m.prior in PRIORS, f"model.prior={m.prior!r}: expected one of {PRIORS}")
     need(m.prior == "none" or m.name == "prnet", f"model.prior={m.prior!r} needs model.name='prnet'")
     need(not m.prior_skip or m.prior != "none", "model.prior_skip=True needs a model.prior")
+    need(not m.prior_gate or m.prior != "none", "model.prior_gate=True needs a model.prior")
     need(m.prior_fill in PRIOR_FILLS, f"model.prior_fill={m.prior_fill!r}: expected one of "
          f"{PRIOR_FILLS}")
     need(m.prior_fill == "pushpull" or m.prior == "pyramid",
@@ -344,6 +352,9 @@ def _check_data(d, need) -> None:
     need(d.depth_scale > 0 and math.isfinite(d.depth_scale),
          f"data.depth_scale={d.depth_scale}: need a positive number (16-bit PNG value per metre)")
     need(d.resize_long_side >= 0, f"data.resize_long_side={d.resize_long_side}: need >= 0 (0 = native size)")
+    need(0.0 <= d.mix_fraction < 1.0, f"data.mix_fraction={d.mix_fraction}: need a share in [0, 1)")
+    need(not d.mix_fraction or (d.mix_path and os.path.isdir(os.path.expanduser(d.mix_path))),
+         f"data.mix_fraction={d.mix_fraction} needs data.mix_path, an existing folder (got {d.mix_path!r})")
     need(all(isinstance(x, str) for x in tuple(d.train_frames) + tuple(d.val_frames)),
          f"data.train_frames={tuple(d.train_frames)}, data.val_frames={tuple(d.val_frames)}: need names (strings)")
     zl, zh = (tuple(d.zoom_range) + (1.0, 1.0))[:2]

@@ -46,6 +46,7 @@ import numpy as np
 from prjax import depth as depth_lib
 from prjax import guided_filter as gf_lib
 from prjax import losses
+from prjax import portable
 from prjax import pr
 from prjax import prior as prior_lib
 from prjax.baselines import linear_fill
@@ -83,7 +84,20 @@ def _pad_amount(n: int) -> int:
 def _pad(x, ph: int, pw: int, mode: str):
     if ph == 0 and pw == 0:
         return x
+    if mode == "edge" and portable.enabled():
+        return _edge_pad_concat(x, ph, pw)
     return jnp.pad(x, ((0, 0), (0, ph), (0, pw), (0, 0)), mode=mode)
+
+
+def _edge_pad_concat(x, ph: int, pw: int):
+    """Bottom/right edge padding as concatenations of the repeated last row / column (the export form,
+    prjax/portable.py: ``jnp.pad(mode="edge")`` concatenates an empty top/left piece, whose ONNX Reshape to a
+    shape with a 0 would mean "keep that dimension")."""
+    if ph:
+        x = jnp.concatenate([x, jnp.broadcast_to(x[:, -1:], (x.shape[0], ph) + x.shape[2:])], axis=1)
+    if pw:
+        x = jnp.concatenate([x, jnp.broadcast_to(x[:, :, -1:], x.shape[:2] + (pw, x.shape[3]))], axis=2)
+    return x
 
 
 def _conv(features: int, dtype, name: str, kernel: int = 3, use_bias: bool = True, zero_init: bool = False):
@@ -109,15 +123,17 @@ def prepare_inputs(rgb, sparse, planes):
             _pad(residual_map.astype(jnp.float32), ph, pw, "constant"))
 
 
-def prior_inputs(sparse, planes, dense=None):
+def prior_inputs(sparse, planes, dense=None, with_depth: bool = False):
     """The dense prior of ``sparse`` (:func:`prjax.prior.pyramid_fill`) in PR form: one-hot plane (D),
     residual (1) and support (1) channels, (B, H, W, D + 2) float32 (a sample without points: zeros, support 1).
     ``dense`` (B, H, W, 1), if given, replaces the push-pull depth (``model.prior_fill="linear"``: the
-    host's Delaunay interpolation, :func:`prior_dense_for`); the support channel stays push-pull's."""
+    host's Delaunay interpolation, :func:`prior_dense_for`); the support channel stays push-pull's.
+    ``with_depth``: also return the prior's depth (B, H, W, 1)."""
     pushpull, support = prior_lib.pyramid_fill(sparse)
     dense = pushpull if dense is None else dense.astype(jnp.float32)
     mask, res = pr.sparse_to_inputs(dense, planes)
-    return jnp.concatenate([mask, res, support], axis=-1)
+    x = jnp.concatenate([mask, res, support], axis=-1)
+    return (x, dense) if with_depth else x
 
 
 class Decoder(nn.Module):
@@ -151,6 +167,8 @@ class PRNet(nn.Module):
     prior: str = "none"                 # "none" (the paper) | "pyramid" (prjax/prior.py)
     prior_skip: bool = False            # heads start from the prior: (filtered) logits + a * onehot(prior plane),
                                         # residual tanh(x + atanh(2 r_prior)) / 2, zero-initialised heads
+    prior_gate: bool = False            # depth = prior + g (PR read-out - prior), g = sigmoid(head_g) per pixel,
+                                        # head_g zero-initialised (g = 1/2): where to trust the read-out
 
     @nn.compact
     def __call__(self, rgb, sparse, planes, train: bool, prior_dense=None):
@@ -164,7 +182,7 @@ class PRNet(nn.Module):
             ConvBNReLU(8, dtype=self.dtype, name="residual_in")(res_p, train),
         ]
         if self.prior == "pyramid":
-            prior_x = prior_inputs(sparse, planes, prior_dense)
+            prior_x, prior_depth = prior_inputs(sparse, planes, prior_dense, with_depth=True)
             feats.append(ConvBNReLU(8, dtype=self.dtype, name="prior_in")(
                 _pad(prior_x, _pad_amount(h), _pad_amount(w), "constant"), train))
         x = jnp.concatenate(feats, axis=-1)
@@ -191,7 +209,11 @@ class PRNet(nn.Module):
         r_pred = 0.5 * jnp.tanh(r_x)
 
         d = depth_lib.predict_depth(refined, r_pred, planes)
-        return dict(d, logits=logits, refined_logits=refined, residual=r_pred)
+        out = dict(d, logits=logits, refined_logits=refined, residual=r_pred)
+        if self.prior == "pyramid" and self.prior_gate:    # prjax's option: a per-pixel blend with the prior
+            gate = nn.sigmoid(_conv(1, self.dtype, "head_g", zero_init=True)(feat_r).astype(jnp.float32)[:, :h, :w])
+            out.update(pr_depth=d["depth"], gate=gate, depth=prior_depth + gate * (d["depth"] - prior_depth))
+        return out
 
 
 class RegressionNet(nn.Module):
@@ -235,14 +257,20 @@ def _prnet(model_config, dtype, conv_impl) -> nn.Module:
     return PRNet(num_planes=int(model_config.num_planes), use_guided_filter=bool(model_config.guided_filter),
                  gf_radius=int(model_config.gf_radius), gf_eps=float(model_config.gf_eps), dtype=dtype,
                  conv_impl=conv_impl, prior=str(model_config.get("prior", "none")),
-                 prior_skip=bool(model_config.get("prior_skip", False)))
+                 prior_skip=bool(model_config.get("prior_skip", False)),
+                 prior_gate=bool(model_config.get("prior_gate", False)))
 
 
 def _prnet_loss(outputs, gt, planes, loss_config, model_config):
-    return losses.pr_loss(outputs, gt, planes, num_planes=int(model_config.num_planes),
-                          ce_weight=float(loss_config.ce_weight), use_confidence=bool(loss_config.use_confidence),
-                          residual_from_depth=str(loss_config.get("residual_from_depth", "all")),
-                          residual_target=str(loss_config.get("residual_target", "nearest_plane")))
+    pr_outputs = dict(outputs, depth=outputs["pr_depth"]) if "pr_depth" in outputs else outputs
+    loss, terms = losses.pr_loss(pr_outputs, gt, planes, num_planes=int(model_config.num_planes),
+                                 ce_weight=float(loss_config.ce_weight),
+                                 use_confidence=bool(loss_config.use_confidence),
+                                 residual_from_depth=str(loss_config.get("residual_from_depth", "all")),
+                                 residual_target=str(loss_config.get("residual_target", "nearest_plane")))
+    if "pr_depth" in outputs:           # model.prior_gate: the blend is trained by L1 on the final depth
+        loss, terms = losses.add_gate_loss(loss, terms, outputs["depth"], gt)
+    return loss, terms
 
 
 def _regression(model_config, dtype, conv_impl) -> nn.Module:
@@ -345,9 +373,9 @@ def resize_inputs(rgb, sparse, size):
     return small_rgb.reshape(b, h, w, 3), small.reshape(b, h, w, 1).astype(np.float32)
 
 
-def _resize_outputs(out: dict, size) -> dict:
-    """The network's outputs back at the frame's ``size``: depth and confidence bilinear, the plane index
-    nearest (``planes`` unchanged)."""
+def resize_outputs(out: dict, size) -> dict:
+    """The network's outputs back at the frame's ``size``: every (B, h, w, C) output bilinear (depth,
+    confidence, logits, ...), the plane index nearest (``planes`` unchanged)."""
     h, w = size
     res = {}
     for k, v in out.items():
@@ -356,8 +384,9 @@ def _resize_outputs(out: dict, size) -> dict:
             res[k] = a
             continue
         interp = cv2.INTER_NEAREST if k == "plane_index" else cv2.INTER_LINEAR
-        up = [cv2.resize(x[..., 0].astype(np.float32), (w, h), interpolation=interp) for x in a]
-        res[k] = np.stack(up)[..., None].astype(a.dtype)
+        up = [np.stack([cv2.resize(x[..., c].astype(np.float32), (w, h), interpolation=interp)
+                        for c in range(a.shape[-1])], axis=-1) for x in a]     # any channel count (logits)
+        res[k] = np.stack(up).astype(a.dtype)
     return res
 
 
@@ -393,7 +422,7 @@ def _inference_fn(model_config: ml_collections.FrozenConfigDict, keys: tuple) ->
         if size == (h, w):
             return infer(variables, rgb, sparse, prior_dense_for(sparse) if linear else None)
         small_rgb, small_sparse = resize_inputs(rgb, sparse, size)
-        out = _resize_outputs(infer(variables, small_rgb, small_sparse, prior_dense_for(small_sparse) if linear
+        out = resize_outputs(infer(variables, small_rgb, small_sparse, prior_dense_for(small_sparse) if linear
                                     else None, keep=False), (h, w))
         # the measured points beyond the range at the frame's own pixels (not smeared by the resize)
         return {k: np.asarray(v) for k, v in inference_outputs(out, sparse, keys).items()}

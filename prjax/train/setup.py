@@ -58,6 +58,10 @@ class RunSetup:
             self.config, self.proc, self.nproc)      # bad data fails here, before orbax starts any thread
         changes = self._open_workdir()
         resuming = changes is not None
+        shared = pipeline.shared_frames(val_ds, train_ds)
+        if shared:
+            self.say(f"note: {shared} of the {len(val_ds)} validation frames are training frames too (data.train_frames "
+                     "/ data.val_frames); name a split to validate on frames the network does not train on")
         self._count_steps(train_ds, val_ds)
         init_vars = None
         if self.config.init_from and not resuming:      # checked before anything compiles
@@ -93,9 +97,6 @@ class RunSetup:
                          + ", ".join(f"{k}: {a!r} -> {b!r}" for k, (a, b) in changes.items()))
         if self.primary:
             ckpt_lib.save_config(workdir, config)
-        if config.data.dataset == "folder" and not (config.data.train_frames or config.data.val_frames):
-            self.say("note: data.train_frames and data.val_frames are empty, so the validation frames are the "
-                     "training frames; name a split to validate on frames the network does not train on")
         return changes
 
     def _count_steps(self, train_ds, val_ds) -> None:
@@ -135,8 +136,9 @@ class RunSetup:
                 self.say(f"no readable checkpoint in {workdir}/checkpoints; starting from scratch")
         if self.resumed_from is None and config.init_from:
             init_vars = init_vars or self.load_init_from()
-            host_state = host_state.replace(params=init_vars["params"],
-                                            batch_stats=init_vars.get("batch_stats", host_state.batch_stats))
+            host_state = host_state.replace(
+                params=ckpt_lib.merge_variables(host_state.params, init_vars["params"]),
+                batch_stats=ckpt_lib.merge_variables(host_state.batch_stats, init_vars.get("batch_stats", {})))
         self.best_rmse = min(self.best_rmse, self.ckpts.best_rmse())
         return host_state
 
@@ -160,7 +162,8 @@ class RunSetup:
     def load_init_from(self) -> dict:
         """``config.init_from``: the parameters and BatchNorm statistics of a trained or shipped model to start
         from; the optimiser state, the step and the schedule start fresh (fine-tuning)."""
-        variables, ck = ckpt_lib.load_init_variables(self.config.init_from, self.config)
+        variables, ck, added = ckpt_lib.load_init_variables(self.config.init_from, self.config)
         self.say(f"initialised from {ck.path} (step {ck.step}): parameters and BatchNorm statistics; "
-                 "fresh optimiser and schedule")
+                 "fresh optimiser and schedule" + (f"; new parts ({', '.join(added)}) from their initialisation"
+                                                   if added else ""))
         return variables

@@ -144,6 +144,8 @@ def eval_step(state: TrainState, batch, *, model_config, max_depth=None):
         preds["argmax_decode"] = pr.decode(outputs["plane_index"], outputs["residual"], planes)
     else:
         preds["regression"] = depth
+    if "pr_depth" in outputs:     # model.prior_gate: the read-out before the blend with the prior
+        preds["pr_ungated"] = outputs["pr_depth"].astype(jnp.float32)
     if "prior" in batch:     # model.prior_fill="linear": the linear interpolation the network starts from
         preds["linear_prior"] = batch["prior"]
     valid = sparse > 0
