@@ -47,8 +47,9 @@ def base_run(tmp_path_factory):
 def test_trains_end_to_end(base_run):
     workdir, summary, traces = base_run
     assert summary["step"] == summary["total_steps"] == 64
-    # compiled once: one trace of the train step, one of the eval step (no retracing)
-    assert traces == {"train_step": 1, "eval_step": 1}
+    # compiled at most once (none if an earlier test of the session compiled the same task, as the tiny
+    # checkpoint of conftest does): no retracing over 64 steps and 2 validations
+    assert traces["train_step"] <= 1 and traces["eval_step"] <= 1, traces
 
     train = train_lib.read_jsonl(workdir / "train.jsonl")
     assert [r["step"] for r in train] == list(range(1, 65))
