@@ -30,6 +30,8 @@ def get_config():
     c.model.prior_skip = True
     c.model.prior_fill = "linear"              # train on the linear prior that the shipped model runs on
     c.loss.residual_from_depth = "reachable"
+    c.model.prior_gate = True                  # depth = prior + g (PR read-out - prior), g learned per pixel (a new
+                                               # part: it starts at g = 1/2; pretrained/RESEARCH.md, finding 11)
 
     c.data.dataset = "folder"
     c.data.path = str(HOLOLENS)
@@ -41,17 +43,17 @@ def get_config():
     c.data.width = 160
     c.data.sparse = "uniform"                  # drawn from gt/ (there is no sparse/)
     c.data.num_sparse = 232                    # validation windows: 500 points of 540x360 at 256x172 (1.1 %)
-    c.data.sparse_density_range = (0.001, 0.1)  # training: 0.1-10 % of the working-size pixels (about 50 to
-    c.data.sparse_patterns = ("uniform", "scanlines", "keypoints")   # 5000 points of a full frame)
+    c.data.sparse_density_range = (0.005, 0.025)  # training: 0.5-2.5 % of the working-size pixels (about 220
+    c.data.sparse_patterns = ("uniform", "scanlines")                # to 1100 points of a full frame)
     c.data.num_workers = 2
     c.data.prefetch = 4
     c.data.val_size = 24
 
     c.batch_size = 8
-    c.num_epochs = 12                          # 35 steps per epoch (280 frames, batch 8)
-    c.optim.lr = 2e-4
-    c.optim.decay_every_epochs = 4
-    c.eval_every_epochs = 1
+    c.num_epochs = 15                          # 35 steps per epoch (280 frames, batch 8): 525 steps, 25 min
+    c.optim.lr = 5e-4
+    c.optim.decay_every_epochs = 7             # lr x0.2 after epochs 7 and 14
+    c.eval_every_epochs = 5
     c.num_val_pictures = 2
     c.log_every_steps = 10
     c.checkpoint_every_steps = 50
