@@ -6,6 +6,6 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 python train.py --config configs/pretrain_indoor.py --workdir runs/pretrain_indoor
-python train.py --config configs/indoor_real.py --workdir runs/indoor_real --config.init_from=runs/pretrain_indoor
+python train.py --config configs/indoor_real.py --workdir runs/indoor_real     # init_from=runs/pretrain_indoor
 [ -e runs/indoor_shipped ] || python -m prjax.tools.ship --checkpoint runs/indoor_real --which latest \
   --out runs/indoor_shipped --config.model.inference_max_side=256 --command "bash pretrained/recipe_indoor.sh"

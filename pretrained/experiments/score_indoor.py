@@ -24,6 +24,7 @@ import prjax
 from prjax import baselines as bl
 from prjax import cli
 from prjax import evaluate as ev
+from prjax import metrics
 from prjax.checkpoint import load_for_inference
 from prjax.config import base_config
 from prjax.model import inference_fn
@@ -48,12 +49,9 @@ def frames(name):
 
 
 def err(pred, gt):
-    """(RMSE, MAE, delta1) over the valid ground truth."""
-    m = gt > 0
-    p = np.maximum(np.asarray(pred, np.float64)[m], 1e-3)
-    e = p - gt[m]
-    d1 = float(np.mean(np.maximum(p / gt[m], gt[m] / p) < 1.25))
-    return float(np.sqrt(np.mean(e * e))), float(np.mean(np.abs(e))), d1
+    """(RMSE, MAE, delta1) of one (H, W) frame over its valid ground truth (evaluate.py's metrics)."""
+    m = metrics.depth_metrics(np.reshape(pred, (1, *gt.shape, 1)), np.reshape(gt, (1, *gt.shape, 1)))
+    return tuple(float(m[k][0]) for k in ("rmse", "mae", "delta1"))
 
 
 def baselines(name, fr):
