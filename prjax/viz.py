@@ -638,7 +638,11 @@ def plot_curves(
         ax.grid(True, alpha=0.3)
         if logy and (ys > 0).all():
             ax.set_yscale("log")
-    fig.tight_layout()
+    # fixed margins in inches instead of tight_layout, which renders the figure once more (half the time of
+    # a plot, and training redraws both plots at every validation)
+    w_in, h_in = fig.get_size_inches()
+    fig.subplots_adjust(left=0.75 / w_in, right=1 - 0.2 / w_in, bottom=0.5 / h_in, top=1 - 0.35 / h_in,
+                        wspace=0.3, hspace=0.5)
     p = _parent(out_png)
     fig.savefig(str(p), format="png")
     return p

@@ -1,9 +1,12 @@
-"""Shared test set-up: JAX's persistent compilation cache and data locations."""
+"""Shared test set-up: JAX's persistent compilation cache, data locations, and the pytest-xdist workers
+(pyproject's ``-n auto --dist loadfile``: each test file runs whole on one worker, the heaviest first)."""
 import os
 import pathlib
+import shutil
 
 import jax
 import pytest
+from filelock import FileLock
 
 import prjax
 from prjax.config import load_config_file
@@ -14,6 +17,31 @@ jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 
 # The real frames live beside the repository (never copied into it).
 REALDATA = pathlib.Path(os.environ.get("PRJAX_REALDATA", REPO.parent / "shared" / "realdata"))
+
+
+# Test files by measured cost, heaviest first (README, Tests). Under pytest-xdist a file runs whole on one
+# worker (its module and session fixtures are built once there), and handing out the long files first keeps
+# both workers busy to the end (longest processing time first). Files not named keep their order, after these.
+HEAVY_FIRST = ("test_study.py", "test_train.py", "test_distributed.py", "test_cli.py", "test_model.py",
+               "test_onnx.py", "test_inference_settings.py", "test_finetune.py", "test_conv.py", "test_predict.py",
+               "test_pretrained.py", "test_evaluate.py", "test_layers.py", "test_prior.py")
+
+
+def pytest_collection_modifyitems(config, items):
+    rank = {name: i for i, name in enumerate(HEAVY_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))   # stable: in-file order kept
+
+
+def pytest_xdist_auto_num_workers(config):
+    """``-n auto``: one worker per available core, at most 4 (past that the longest file sets the time, and
+    every worker is a JAX process with its own compiled steps). $PYTEST_XDIST_AUTO_NUM_WORKERS overrides."""
+    return max(1, min(4, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1))
+
+
+def shared_tmp(tmp_path_factory) -> pathlib.Path:
+    """The session's temporary root, shared by all pytest-xdist workers (each has its own basetemp in it)."""
+    base = tmp_path_factory.getbasetemp()
+    return base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base
 
 
 @pytest.fixture(scope="session")
@@ -58,11 +86,17 @@ def tiny_config():
 @pytest.fixture(scope="session")
 def tiny_workdir(tmp_path_factory):
     """A workdir trained once per test session with ``tiny_config()`` (train_and_evaluate): 2 steps of the
-    compiled step that tests/test_train.py's reference run uses."""
+    compiled step that tests/test_train.py's reference run uses. The first pytest-xdist worker to need it
+    trains it (under a file lock); the others wait and read the same folder. Tests only read it."""
     from prjax import train as train_lib
 
-    wd = tmp_path_factory.mktemp("tiny_prnet")
-    train_lib.train_and_evaluate(tiny_config(), str(wd))
+    root = shared_tmp(tmp_path_factory)
+    wd, done = root / "tiny_prnet", root / "tiny_prnet.done"
+    with FileLock(str(root / "tiny_prnet.lock")):
+        if not done.is_file():
+            shutil.rmtree(wd, ignore_errors=True)   # a half-trained folder of a worker that crashed
+            train_lib.train_and_evaluate(tiny_config(), str(wd))
+            done.touch()
     return wd
 
 

@@ -157,7 +157,7 @@ def test_encoder_conv_impl_fast_equals_xla_value_and_gradient():
     """
     x = jax.random.normal(jax.random.PRNGKey(0), (2, 64, 64, 64))
     encs = {ci: layers.ResNet18Encoder(stage_sizes=(1, 1, 1, 1), conv_impl=ci) for ci in layers.CONV_IMPLS}
-    v = encs["xla"].init(jax.random.PRNGKey(1), x, train=False)
+    v = jax.jit(lambda key: encs["xla"].init(key, x, train=False))(jax.random.PRNGKey(1))   # one compile
     v_fast = jax.eval_shape(lambda: encs["fast"].init(jax.random.PRNGKey(1), x, train=False))
     assert jax.tree.map(jnp.shape, v) == jax.tree.map(jnp.shape, v_fast)
     feats = jax.eval_shape(lambda: encs["xla"].apply(v, x, train=False))

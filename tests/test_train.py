@@ -159,6 +159,7 @@ def test_sigkill_exact_resume_and_checkpoint_fallback(base_run, tmp_path):
 
 # Where in the loop the signal arrives: (Run method, the value of run.step when it is called).
 SIGNAL_POINTS = [("train_one_step", 5), ("fetch_metrics", 6), ("validate", 8), ("save_checkpoint", 4)]
+SIGNAL_RUN_STEPS = 10   # past every point (validation at the epoch end, step 8); the resumed run goes on to it
 
 
 @pytest.mark.slow
@@ -181,7 +182,7 @@ def test_signal_saves_a_consistent_checkpoint_and_resumes_exactly(base_run, tmp_
         return original(self, *a, **k)
 
     monkeypatch.setattr(train_lib.Run, method, wrapped)
-    cfg = small_config(max_steps=16, eval_every_epochs=1)
+    cfg = small_config(max_steps=SIGNAL_RUN_STEPS, eval_every_epochs=1)
     workdir = tmp_path / "run"
     handlers = [signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)]
     with pytest.raises(train_lib.Interrupted, match=signal.Signals(signum).name) as info:
@@ -196,10 +197,10 @@ def test_signal_saves_a_consistent_checkpoint_and_resumes_exactly(base_run, tmp_
     assert [signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)] == handlers   # restored
 
     s2 = train_lib.train_and_evaluate(cfg, str(workdir))
-    assert s2["resumed_from"] == stopped and s2["step"] == 16
+    assert s2["resumed_from"] == stopped and s2["step"] == SIGNAL_RUN_STEPS
     got = losses_by_step(workdir)
-    assert sorted(got) == list(range(1, 17))
-    for step in range(1, 17):
+    assert sorted(got) == list(range(1, SIGNAL_RUN_STEPS + 1))
+    for step in range(1, SIGNAL_RUN_STEPS + 1):
         assert got[step] == pytest.approx(reference[step], rel=1e-6, abs=1e-6), step
 
 
@@ -640,8 +641,8 @@ def test_init_from_starts_from_the_checkpoint_with_a_fresh_optimiser(base_run, t
     assert json.loads((wd / "config.json").read_text())["init_from"] == str(base)
 
 
-def test_init_from_refuses_another_network(base_run, monkeypatch, tmp_path):
-    base, _, _ = base_run
+def test_init_from_refuses_another_network(tiny_workdir, monkeypatch, tmp_path):
+    base = tiny_workdir
     monkeypatch.setattr(train_setup, "build_task", lambda *a, **k: pytest.fail("compiled before the check"))
     with pytest.raises(ckpt_lib.ConfigError, match=r"init_from=.*model\.num_planes is 8 there and 16 here"):
         train_lib.train_and_evaluate(small_config(init_from=str(base), **{"model.num_planes": 16}), str(tmp_path))
