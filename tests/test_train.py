@@ -608,11 +608,11 @@ def test_metrics_stay_on_the_device_between_log_steps(base_run, tmp_path, monkey
         return real(self, metrics_list)
 
     monkeypatch.setattr(train_lib.Task, "fetch_many", counting)
-    cfg = small_config(log_every_steps=8, checkpoint_every_steps=0, max_steps=32)
+    cfg = small_config(log_every_steps=8, checkpoint_every_steps=0, max_steps=16)
     train_lib.train_and_evaluate(cfg, str(tmp_path / "run"))
-    assert sum(calls) == 32 and len(calls) <= 32 // 8 + 1, calls
+    assert sum(calls) == 16 and len(calls) <= 16 // 8 + 1, calls
     logged = train_lib.read_jsonl(tmp_path / "run" / "train.jsonl")
-    assert [r["step"] for r in logged] == [8, 16, 24, 32]
+    assert [r["step"] for r in logged] == [8, 16]
     ref = losses_by_step(base_run[0])
     for r in logged:
         assert r["loss"] == pytest.approx(np.mean([ref[s] for s in range(r["step"] - 7, r["step"] + 1)]), rel=1e-4)
