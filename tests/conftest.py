@@ -32,6 +32,7 @@ def pytest_collection_modifyitems(config, items):
     items.sort(key=lambda item: rank.get(item.path.name, len(rank)))   # stable: in-file order kept
 
 
+@pytest.hookimpl(optionalhook=True)   # pytest-xdist's hook: no error when it is not installed
 def pytest_xdist_auto_num_workers(config):
     """``-n auto``: one worker per available core, at most 4 (past that the longest file sets the time, and
     every worker is a JAX process with its own compiled steps). $PYTEST_XDIST_AUTO_NUM_WORKERS overrides."""

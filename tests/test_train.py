@@ -599,7 +599,7 @@ def test_two_devices_match_one_device(tmp_path):
 def test_metrics_stay_on_the_device_between_log_steps(base_run, tmp_path, monkeypatch):
     """With log_every_steps=8 the loop fetches metrics from the device once per 8 steps (and before the
     epoch-end checkpoints, which fall on the same steps), not after every step; the logged means equal
-    the per-step values of the reference run."""
+    the per-step values of the reference run. The plots are drawn once, at the final validation."""
     calls = []
     real = train_lib.Task.fetch_many
 
@@ -608,9 +608,14 @@ def test_metrics_stay_on_the_device_between_log_steps(base_run, tmp_path, monkey
         return real(self, metrics_list)
 
     monkeypatch.setattr(train_lib.Task, "fetch_many", counting)
+    from prjax.train import loop  # noqa: PLC0415 -- where Run looks up make_plots
+    plotted = []
+    monkeypatch.setattr(loop, "make_plots", lambda wd: plotted.append(1) or train_lib.make_plots(wd))
     cfg = small_config(log_every_steps=8, checkpoint_every_steps=0, max_steps=16)
     train_lib.train_and_evaluate(cfg, str(tmp_path / "run"))
     assert sum(calls) == 16 and len(calls) <= 16 // 8 + 1, calls
+    # one validation (the last step): its plots are the run's final ones, not drawn again at the end
+    assert len(plotted) == 1 and (tmp_path / "run" / "plots" / "val.png").is_file()
     logged = train_lib.read_jsonl(tmp_path / "run" / "train.jsonl")
     assert [r["step"] for r in logged] == [8, 16]
     ref = losses_by_step(base_run[0])

@@ -219,12 +219,16 @@ class Run(RunSetup):
                 raise OutputError(f"cannot write the validation pictures in {self.workdir}/samples: {e}") from e
             self._plots()
 
+    _plotted: tuple = (None, [])   # (step, paths) of the last plots
+
     def _plots(self) -> list:
         try:
-            return make_plots(self.workdir)
+            paths = make_plots(self.workdir)
         except Exception as e:  # noqa: BLE001 -- plots never stop a run
             log.warning("plotting failed: %s", e)
             return []
+        self._plotted = (self.step, paths)
+        return paths
 
     # ------------------------------------------------------------------ the end
     def close(self, quiet: bool = False) -> None:
@@ -241,8 +245,9 @@ class Run(RunSetup):
                     self.lock.release()
 
     def summary(self) -> dict:
-        if self.primary:
-            for p in self._plots():
+        if self.primary:   # the final validation has just drawn the logs as they end: not drawn twice
+            step, paths = self._plotted
+            for p in (paths if step == self.step else self._plots()):
                 self.say(f"wrote {p}")
         seconds = time.time() - self.t_start
         self.say(f"done: {self.step} steps in {fmt_time(seconds)}; best val rmse {self.best_rmse:.4f}; "
