@@ -165,7 +165,7 @@ def test_checkpoint_save_failure_is_one_clean_error(tmp_path):
     ck = ckpt_lib.load_checkpoint(wd, which="latest")          # the last good checkpoint is intact
     assert ck.step == good[-1]
     # once the directory is writable again the same command resumes from it
-    r = _train(tmp_path, "--workdir", "run", "--config.checkpoint_every_steps=2", "--config.max_steps=8")
+    r = _train(tmp_path, "--workdir", "run", "--config.checkpoint_every_steps=2", f"--config.max_steps={good[-1] + 2}")
     assert r.returncode == 0, r.stderr[-3000:]
     assert f"resumed from {wd}/checkpoints/{good[-1]}" in r.stdout
 
