@@ -35,7 +35,10 @@ def pytest_collection_modifyitems(config, items):
 @pytest.hookimpl(optionalhook=True)   # pytest-xdist's hook: no error when it is not installed
 def pytest_xdist_auto_num_workers(config):
     """``-n auto``: one worker per available core, at most 4 (past that the longest file sets the time, and
-    every worker is a JAX process with its own compiled steps). $PYTEST_XDIST_AUTO_NUM_WORKERS overrides."""
+    every worker is a JAX process with its own compiled steps). With $PYTEST_XDIST_AUTO_NUM_WORKERS set,
+    None: pytest-xdist's own hook (called after this one) reads it."""
+    if os.environ.get("PYTEST_XDIST_AUTO_NUM_WORKERS"):
+        return None
     return max(1, min(4, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1))
 
 
