@@ -143,6 +143,8 @@ def base_config() -> ml_collections.ConfigDict:
     c.data.clutter = False            # indoor rooms 2-10 m deep, more objects, wall furniture, fBm and decal textures
     c.data.rgb_dropout = 0.0          # probability that a training frame's RGB is blanked (flat grey)
     c.data.zoom_range = (1.0, 1.0)    # training focal length x a factor in [lo, hi] (log-uniform): crops of larger images
+    c.data.street_cameras = ()        # outdoor: street windows seen by these rigs' cameras and LiDARs, "kitti" |
+                                      # "pandaset" (prjax/data/street.py: parallax, missing returns, beam layouts)
     c.data.augment = True             # training augmentation (each part below switchable)
     c.data.aug_scale = True
     c.data.aug_rotate = True
@@ -364,6 +366,9 @@ def _check_data(d, need) -> None:
         need(d.train_size > 0, f"data.train_size={d.train_size}: need > 0 for synthetic data")
         need(d.val_size > 0, f"data.val_size={d.val_size}: need > 0 for synthetic data")
         need(d.sparse != "given", "data.sparse='given' needs a dataset with sparse input on disk, not synthetic")
+        cams = tuple(d.street_cameras)
+        need(not cams or (d.scene == "outdoor" and set(cams) <= {"kitti", "pandaset"}),
+             f"data.street_cameras={cams}: street rigs are 'kitti' and 'pandaset', with data.scene='outdoor'")
     elif d.dataset in datasets:
         if not d.path:
             need(False, f"data.path is empty: {d.dataset} needs its dataset root, "

@@ -51,6 +51,7 @@ from prjax.data.folder import FolderDataset
 from prjax.data.kitti import KITTIDataset
 from prjax.data.nyu import NYUDataset
 from prjax.data.sparse import holdout_split
+from prjax.data.street import StreetDataset
 from prjax.data.synthetic import SyntheticDataset
 from prjax.errors import DataError, UsageError
 from prjax.paths import absolute
@@ -74,6 +75,13 @@ def _synthetic(c, split: str, seed: int):
     if sparse == "given":  # nothing is on disk: the natural sensor of the scene
         sparse = "lidar" if c.scene == "outdoor" else "uniform"
     size = int(c.train_size) if split == "train" else int(c.val_size)
+    cameras = tuple(c.get("street_cameras", ()))
+    if cameras:
+        if c.scene != "outdoor":
+            raise DataError(f"data.street_cameras={cameras} renders street scenes: it needs data.scene='outdoor'")
+        return StreetDataset(size, int(c.height), int(c.width), seed=seed, split=split, cameras=cameras,
+                             appearance=bool(c.get("appearance_aug", False)),
+                             rgb_dropout=float(c.get("rgb_dropout", 0.0)))
     return SyntheticDataset(scene=c.scene, size=size, height=int(c.height), width=int(c.width), seed=seed,
                             split=split, sparse=sparse, num_sparse=int(c.num_sparse),
                             density_range=tuple(c.get("sparse_density_range", (0.0, 0.0))),

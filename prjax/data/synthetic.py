@@ -451,6 +451,21 @@ def _wall_furniture(rng, noise_grid, lo, hi, room_height) -> list:
     return out
 
 
+def car(rng, noise_grid, x: float, z: float) -> list:
+    """A car at (x, z) on the ground: a body box and a glass cabin box (their ``lidar_return``: the share of
+    LiDAR pulses that come back, low on glass and dark paint; :mod:`prjax.data.street`)."""
+    L, Wc, Hc = rng.uniform(3.8, 4.9), rng.uniform(1.6, 1.95), rng.uniform(0.75, 0.95)
+    yaw = rng.normal(0.0, 0.06) + (np.pi if rng.random() < 0.2 else 0.0)
+    body = Material(_random_colour(rng, 0.05, 0.95), [0.1, 0.1, 0.1], "solid", 1.0, 0.0, noise_grid)
+    body_box = Box([x, 0.25 + Hc / 2, z], [Wc / 2, Hc / 2, L / 2], yaw, body)
+    glass = Material([0.15, 0.18, 0.22], body.c1 * 0.6, "stripes", rng.uniform(1.0, 3.0), 0.0, noise_grid)
+    ch = rng.uniform(0.4, 0.6)
+    cabin = Box([x, 0.25 + Hc + ch / 2, z + rng.uniform(-0.3, 0.2)], [Wc / 2 - 0.08, ch / 2, L * 0.28], yaw, glass)
+    body_box.lidar_return = float(np.clip(3.0 * float(body.c1 @ np.array([0.299, 0.587, 0.114])), 0.15, 1.0))
+    cabin.lidar_return = 0.1
+    return [body_box, cabin]
+
+
 def _outdoor_scene(rng, noise_grid):
     road_w = rng.uniform(6.0, 11.0)
     road_x = rng.uniform(-2.5, 1.0)  # the camera drives in a right-hand lane
@@ -482,14 +497,7 @@ def _outdoor_scene(rng, noise_grid):
                 x = road_x + rng.choice([-1, 1]) * (road_w / 2 - rng.uniform(0.9, 1.3))
             else:
                 x = road_x + rng.uniform(-road_w / 2 + 1.2, road_w / 2 - 1.2)
-            L, Wc, Hc = rng.uniform(3.8, 4.9), rng.uniform(1.6, 1.95), rng.uniform(0.75, 0.95)
-            yaw = rng.normal(0.0, 0.06) + (np.pi if rng.random() < 0.2 else 0.0)
-            body = Material(_random_colour(rng, 0.05, 0.95), [0.1, 0.1, 0.1], "solid", 1.0, 0.0, noise_grid)
-            prims.append(Box([x, 0.25 + Hc / 2, z], [Wc / 2, Hc / 2, L / 2], yaw, body))
-            glass = Material([0.15, 0.18, 0.22], body.c1 * 0.6, "stripes", rng.uniform(1.0, 3.0), 0.0, noise_grid)
-            ch = rng.uniform(0.4, 0.6)
-            prims.append(Box([x, 0.25 + Hc + ch / 2, z + rng.uniform(-0.3, 0.2)], [Wc / 2 - 0.08, ch / 2, L * 0.28],
-                             yaw, glass))
+            prims += car(rng, noise_grid, x, z)
         z += rng.uniform(5.5, 14.0)
     for _ in range(int(rng.integers(2, 7))):  # poles
         side = rng.choice([-1, 1])
