@@ -30,6 +30,7 @@ import cv2
 import numpy as np
 import scipy.interpolate
 import scipy.spatial
+import threadpoolctl
 
 __all__ = [
     "BASELINES",
@@ -230,6 +231,12 @@ def classical_fill(
     return out[..., None]
 
 
+# LinearNDInterpolator's barycentric transforms are one small LAPACK call per triangle; with OpenBLAS's
+# threads each call wakes them, and on a busy machine (training beside it: the data threads of a
+# model.prior_fill="linear" run) a frame took 10-30 s instead of 0.2 s (bench/RESULTS.md). One thread.
+_ONE_BLAS_THREAD = threadpoolctl.ThreadpoolController()
+
+
 def linear_fill(sparse) -> np.ndarray:
     """Linear interpolation of the valid (> 0) points of ``sparse`` over their Delaunay triangulation.
 
@@ -248,19 +255,26 @@ def linear_fill(sparse) -> np.ndarray:
     d = _check_sparse(sparse)
     out = nearest_fill(d)[..., 0]
     v, u = np.nonzero(d > 0)
-    if v.size >= 3:
-        pts = np.stack([u, v], axis=1).astype(np.float64)
-        try:
-            tri = scipy.spatial.Delaunay(pts)
-        except scipy.spatial.QhullError:      # collinear points: no triangle
-            return out[..., None]
-        gy, gx = np.mgrid[0:d.shape[0], 0:d.shape[1]]
-        lin = scipy.interpolate.LinearNDInterpolator(tri, d[v, u].astype(np.float64))(gx, gy)
-        inside = np.isfinite(lin)
-        out[inside] = lin[inside]
-        lo, hi = float(d[v, u].min()), float(d[v, u].max())
-        np.clip(out, lo, hi, out=out)                   # barycentric rounding
-        out[v, u] = d[v, u]
+    if v.size < 3:
+        return out[..., None]
+    with _ONE_BLAS_THREAD.limit(limits=1, user_api="blas"):
+        return _linear_inside(d, out, v, u)
+
+
+def _linear_inside(d, out, v, u) -> np.ndarray:
+    """:func:`linear_fill` inside the convex hull of the points (``out`` holds the nearest fill)."""
+    pts = np.stack([u, v], axis=1).astype(np.float64)
+    try:
+        tri = scipy.spatial.Delaunay(pts)
+    except scipy.spatial.QhullError:      # collinear points: no triangle
+        return out[..., None]
+    gy, gx = np.mgrid[0:d.shape[0], 0:d.shape[1]]
+    lin = scipy.interpolate.LinearNDInterpolator(tri, d[v, u].astype(np.float64))(gx, gy)
+    inside = np.isfinite(lin)
+    out[inside] = lin[inside]
+    lo, hi = float(d[v, u].min()), float(d[v, u].max())
+    np.clip(out, lo, hi, out=out)                   # barycentric rounding
+    out[v, u] = d[v, u]
     return out[..., None].astype(np.float32)
 
 
