@@ -12,6 +12,7 @@ import pytest
 
 from conftest import call_main
 from prjax import checkpoint as ckpt_lib
+from prjax.paths import absolute
 from prjax.tools import evaluate as evaluate_cmd
 
 SHIPPED = ckpt_lib.PRETRAINED_DIR / "indoor"
@@ -30,7 +31,7 @@ def _tree_files():
 def test_found_by_name_from_any_directory(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     for name in ("indoor", "pretrained/indoor", str(tmp_path / "pretrained" / "indoor")):
-        ck = ckpt_lib.load_for_inference(ckpt_lib.absolute(name))
+        ck = ckpt_lib.load_for_inference(absolute(name))
         assert ck.path == SHIPPED / "checkpoints" / str(ck.step) and ck.workdir == SHIPPED
     assert ckpt_lib.is_shipped(SHIPPED) and not ckpt_lib.is_shipped(tmp_path)
     cfg = ck.config.model
@@ -124,7 +125,8 @@ def test_a_regular_install_finds_the_shipped_model_from_any_folder(tmp_path):
 
     where = run(py, "-c", textwrap.dedent("""
         import prjax, prjax.checkpoint as c
-        ck = c.load_for_inference(c.absolute("indoor"))
+        from prjax.paths import absolute
+        ck = c.load_for_inference(absolute("indoor"))
         print(prjax.__file__, c.PRETRAINED_DIR, c.pretrained_names(), ck.workdir, c.is_shipped(ck.path))"""))
     assert where.returncode == 0, where.stderr[-3000:]
     assert where.stdout.split() == [str(pathlib.Path(purelib) / "prjax" / "__init__.py"), str(installed.parent),

@@ -20,6 +20,7 @@ import jax
 
 from conftest import config_with, small_config  # noqa: F401 -- small_config: also for the scripts below
 from prjax import checkpoint as ckpt_lib
+from prjax.checkpoint import inference as ckpt_inference, reports as ckpt_reports   # their private helpers
 from prjax import train as train_lib
 from prjax.train import setup as train_setup   # where Run looks up build_task
 from prjax.config import apply_overrides, base_config, load_config_file, validate_config
@@ -192,7 +193,7 @@ def test_signal_saves_a_consistent_checkpoint_and_resumes_exactly(base_run, tmp_
     saved = ckpt_lib.finished_steps(workdir / "checkpoints")
     stopped = saved[-1]
     assert stopped in (at, at + 1)                  # the step that was running when the signal came
-    state = ckpt_lib._restore_state(workdir / "checkpoints" / str(stopped))
+    state = ckpt_inference._restore_state(workdir / "checkpoints" / str(stopped))
     assert int(np.asarray(state["step"])) == stopped   # the label is the content's step
     assert [signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)] == handlers   # restored
 
@@ -279,7 +280,7 @@ def test_bit_flipped_checkpoint_is_refused_and_training_falls_back(tmp_path):
     raw = ocp.StandardCheckpointer().restore(step_dir / "state")    # orbax alone does not notice
     assert raw["params"]["w"].shape == (1000, 1000)
     with pytest.raises(ckpt_lib.CheckpointError, match=r"checkpoints/8 is corrupt: .*SHA-256"):
-        ckpt_lib._restore_state(step_dir)
+        ckpt_inference._restore_state(step_dir)
 
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
@@ -319,13 +320,13 @@ def test_closed_event_loop_reports_are_dropped(capsys):
     import types
 
     seen = []
-    hook = ckpt_lib._closed_loop_filter(seen.append)
+    hook = ckpt_reports._closed_loop_filter(seen.append)
     hook(types.SimpleNamespace(exc_value=RuntimeError("Event loop is closed")))
     other = types.SimpleNamespace(exc_value=RuntimeError("something else"))
     hook(other)
     assert seen == [other]
-    ckpt_lib._quiet_failed_reads()
-    ckpt_lib._quiet_failed_reads()
+    ckpt_reports._quiet_failed_reads()
+    ckpt_reports._quiet_failed_reads()
     assert sys.unraisablehook.prjax_closed_loop_filter
 
 
@@ -743,7 +744,7 @@ def test_disk_full_during_a_save_is_one_line_with_the_os_error_and_the_lost_step
 
 def test_save_errors_are_not_cut_and_name_only_unfinished_steps(tmp_path):
     long = "Failed writing: " + "/x" * 300 + ": Failed to write 10817536 bytes to file 12: No space left on device"
-    assert ckpt_lib._cause(ValueError(long)).endswith("No space left on device")      # was cut at 400 characters
+    assert ckpt_reports._cause(ValueError(long)).endswith("No space left on device")      # was cut at 400 characters
     c = ckpt_lib.Checkpoints(tmp_path, keep=3)
     try:
         c.save(2, {"step": np.asarray(2), "params": {"w": np.ones(3, np.float32)}}, {"p": 2})

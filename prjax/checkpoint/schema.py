@@ -1,0 +1,66 @@
+"""The model settings a checkpoint was trained with: the copy in its data item (:func:`model_settings`), which
+``model.*`` differences change the network (:func:`model_differences`), what a resumed run may change."""
+from __future__ import annotations
+
+from prjax.checkpoint.layout import load_config_dict
+from prjax.config import config_from_dict, config_to_dict, flatten_dict
+from prjax.errors import IncompatibleCheckpointError
+
+# config.model fields that may differ between a checkpoint and the resuming run or the
+# evaluating config (they do not change the parameters or what the outputs mean).
+COMPATIBLE_MODEL_FIELDS = ("dtype", "prior_fill", "inference_max_side")
+# Model fields that add a part to a network: config.init_from may start a network with it from one without
+# it (the new part's parameters start from their initialisation; checkpoint.load_init_variables).
+ADDED_MODEL_FIELDS = ("prior_gate",)
+# Fields a resumed run may not change: the saved data-iterator position counts batches of this
+# size in the order this seed draws (other changes are allowed and recorded with their step).
+RESUME_FIXED_FIELDS = ("batch_size", "seed")
+
+
+MODEL_KEY = "model"       # the data item's copy of config.model
+
+
+def model_settings(config) -> dict:
+    """``config.model`` as saved in every checkpoint's data item (:data:`MODEL_KEY`)."""
+    return config_to_dict(config)["model"]
+
+
+def config_differences(old: dict, new: dict) -> dict:
+    """``{field: (old, new)}`` for every dotted field whose value differs."""
+    a, b = flatten_dict(old), flatten_dict(new)
+    return {k: (a.get(k), b.get(k)) for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k)}
+
+
+def model_differences(old: dict, new: dict) -> dict:
+    """The ``model.*`` differences that change the network (all but :data:`COMPATIBLE_MODEL_FIELDS`). Both sides
+    are read through the schema first (:func:`prjax.config.config_from_dict`), so a field added to prjax
+    after a checkpoint was saved counts with its default, not as a difference."""
+    def schema(d):
+        return {"model": config_to_dict(config_from_dict({"model": d.get("model", {})}))["model"]}
+    return {k: v for k, v in config_differences(schema(old), schema(new)).items()
+            if k.startswith("model.") and k[len("model."):] not in COMPATIBLE_MODEL_FIELDS}
+
+
+def check_resume_compatible(workdir, config) -> dict:
+    """Raise :class:`IncompatibleCheckpointError` if ``workdir``'s saved model config differs.
+
+    Returns the other (allowed) differences, e.g. a new learning rate or max_steps.
+    """
+    old = load_config_dict(workdir)
+    if old is None:
+        return {}
+    new = config_to_dict(config)
+    model_diffs = model_differences(old, new)
+    if model_diffs:
+        lines = "\n".join(f"  {k}: checkpoint {a!r} vs now {b!r}" for k, (a, b) in model_diffs.items())
+        raise IncompatibleCheckpointError(
+            f"cannot resume from {workdir}: its checkpoints were trained with a different model "
+            f"config:\n{lines}\nUse a new --workdir, or the same model settings.")
+    diffs = config_differences(old, new)
+    fixed = {k: v for k, v in diffs.items() if k in RESUME_FIXED_FIELDS}
+    if fixed:
+        lines = ", ".join(f"{k} {a!r} -> {b!r}" for k, (a, b) in fixed.items())
+        raise IncompatibleCheckpointError(
+            f"cannot resume {workdir} with {lines}: the saved data position depends on "
+            f"{' and '.join(RESUME_FIXED_FIELDS)}. Use a new --workdir, or the run's values.")
+    return diffs
