@@ -32,6 +32,8 @@ __all__ = [
     "colorize_planes",
     "colour_bar",
     "depth_range",
+    "depth_range_note",
+    "DEPTH_PERCENTILES",
     "draw_sparse",
     "error_range",
     "panel_tiles",
@@ -301,14 +303,32 @@ def panel_tiles(
     return [(name, _label(t, name)) for name, t in tiles]
 
 
-def depth_range(sparse, pred, gt=None, vmin: float | None = None, vmax: float | None = None) -> tuple[float, float]:
-    """The one depth range (m) of a panel's depth tiles: of the ground truth if it has valid pixels, else of
-    the sparse points and the prediction; ``vmin`` / ``vmax`` override either end."""
+DEPTH_PERCENTILES = (2.0, 98.0)   # a panel's depth colours span these percentiles (one far corner does not count)
+
+
+def depth_range(sparse, pred, gt=None, vmin: float | None = None, vmax: float | None = None,
+                percentiles: tuple[float, float] = DEPTH_PERCENTILES) -> tuple[float, float]:
+    """The one depth range (m) of a panel's depth tiles: the ``percentiles`` (2nd-98th) of the valid ground
+    truth and the valid prediction together (the prediction alone without valid ground truth, the sparse
+    points when neither has a valid pixel), so that a far corner or a few outliers do not stretch the colours
+    over the whole scene (values beyond the range take its end colours); ``vmin`` / ``vmax`` override either end."""
     s = _as_map(sparse, "sparse").astype(np.float32)
     p = _as_map(pred, "pred").astype(np.float32)
     g = None if gt is None else _as_map(gt, "gt").astype(np.float32)
-    ref = g if g is not None and _valid_depth(g).any() else np.concatenate([s.ravel(), p.ravel()])
-    return _range(ref, _valid_depth(ref), vmin, vmax)
+    ref = np.concatenate([a[_valid_depth(a)] for a in (p, g) if a is not None])
+    if ref.size == 0:
+        ref = s[_valid_depth(s)]
+    lo, hi = (float(x) for x in np.percentile(ref, percentiles)) if ref.size else (0.0, 1.0)
+    if hi <= lo and ref.size:
+        lo, hi = float(ref.min()), float(ref.max())
+    return float(lo if vmin is None else vmin), float(hi if vmax is None else vmax)
+
+
+def depth_range_note(lo: float, hi: float, fixed: bool = False,
+                     percentiles: tuple[float, float] = DEPTH_PERCENTILES) -> str:
+    """What the depth colour bar says about its range: ``"2-98 %: 1.52-4.10"`` (``fixed``: ``"set: ..."``)."""
+    how = "set" if fixed else f"{percentiles[0]:g}-{percentiles[1]:g} %"
+    return f"{how}: {lo:.2f}-{hi:.2f}"
 
 
 def error_range(pred, gt) -> float:
@@ -338,10 +358,10 @@ def _planes_tile(plane_index, hw, num_planes, planes, vmin: float, vmax: float, 
 
 
 def colour_bar(width: int, height: int, vmin: float, vmax: float, cmap: str, label: str,
-               unit: str = "m", background: int = PANEL_BACKGROUND) -> np.ndarray:
+               unit: str = "m", background: int = PANEL_BACKGROUND, note: str = "") -> np.ndarray:
     """A colour bar (height, width, 3) uint8 on ``background``: a line of text - ``vmin`` at the left,
-    ``label [unit]`` in the middle, ``vmax`` at the right - over a strip of ``cmap`` from ``vmin`` (left) to
-    ``vmax`` (right). Text that does not fit the width is left out (the middle first)."""
+    ``label [unit], note`` in the middle, ``vmax`` at the right - over a strip of ``cmap`` from ``vmin`` (left)
+    to ``vmax`` (right). Text that does not fit the width is left out (the note first, then the middle)."""
     width, height = max(1, int(width)), max(2, int(height))
     bar = np.full((height, width, 3), background, np.uint8)
     strip = max(1, height // 3)
@@ -350,8 +370,11 @@ def colour_bar(width: int, height: int, vmin: float, vmax: float, cmap: str, lab
     bar[height - strip:] = lut[np.round(t * (len(lut) - 1)).astype(np.int64)][None]
     font, scale = cv2.FONT_HERSHEY_SIMPLEX, max(0.3, min(0.6, (height - strip - 3) / 22.0))
     name = f"{label} [{unit}]" if unit else label
-    texts = [(f"{vmin:.3g}", "left"), (f"{vmax:.3g}", "right"), (name, "centre")]
+    texts = [(f"{vmin:.3g}", "left"), (f"{vmax:.3g}", "right"), (f"{name}, {note}" if note else name, "centre")]
     sizes = [cv2.getTextSize(txt, font, scale, 1)[0] for txt, _ in texts]
+    if note and sizes[0][0] + sizes[1][0] + sizes[2][0] + 16 > width:
+        texts[2] = (name, "centre")
+        sizes[2] = cv2.getTextSize(name, font, scale, 1)[0]
     if sizes[0][0] + sizes[1][0] + sizes[2][0] + 16 > width:
         texts, sizes = texts[:2], sizes[:2]
     if sizes[0][0] + sizes[1][0] + 8 > width:
@@ -401,8 +424,9 @@ def prediction_panel(
 
     Tiles (see :func:`panel_tiles`): RGB, sparse points, predicted depth, then the
     plane-index map, the confidence map, the ground truth and the error map
-    when given. All depth tiles share one colour map and one range, shown by the
-    "depth" colour bar in metres (the error and confidence tiles get their own bars).
+    when given. All depth tiles share one colour map and one range (:func:`depth_range`: the 2nd-98th
+    percentiles of the ground truth and the prediction), shown by the "depth" colour bar in metres, which
+    says how it was set (``"depth [m], 2-98 %: 1.52-4.10"``; the error and confidence tiles get their own bars).
     ``ncols`` defaults to 1 for wide frames (W >= 2H, e.g. KITTI 1216x352) and 3
     otherwise; tiles are ``pad`` pixels apart on a grey background, so the grid is
     ``rows*H + (rows-1)*pad`` by ``ncols*W + (ncols-1)*pad``, and the bars add
@@ -419,11 +443,12 @@ def prediction_panel(
     if ncols is None:
         ncols = 1 if w >= 2 * h else 3
     grid = tile_images([t for _, t in tiles], ncols, pad, background=PANEL_BACKGROUND)
-    bars = [("depth", *depth_range(sparse, pred_depth, gt, vmin, vmax), cmap, "m")]
+    lo, hi = depth_range(sparse, pred_depth, gt, vmin, vmax)
+    bars = [("depth", lo, hi, cmap, "m", depth_range_note(lo, hi, fixed=vmin is not None and vmax is not None))]
     if gt is not None:
-        bars.append(("|error|", 0.0, error_range(pred_depth, gt), "viridis", "m"))
+        bars.append(("|error|", 0.0, error_range(pred_depth, gt), "viridis", "m", ""))
     if confidence is not None:
-        bars.append(("confidence", 0.0, 1.0, "inferno", ""))
+        bars.append(("confidence", 0.0, 1.0, "inferno", "", ""))
     return np.concatenate([grid, _bar_row(bars, grid.shape[1], panel_bar_height(h), pad)], axis=0)
 
 
@@ -437,10 +462,10 @@ def _bar_row(bars, width: int, height: int, pad: int) -> np.ndarray:
     n = len(bars)
     bw = (width - (n - 1) * pad) // n
     row = np.full((pad + height, width, 3), PANEL_BACKGROUND, np.uint8)
-    for k, (label, lo, hi, cmap, unit) in enumerate(bars):
+    for k, (label, lo, hi, cmap, unit, note) in enumerate(bars):
         x0 = k * (bw + pad)
         row[pad:, x0:x0 + (bw if k < n - 1 else width - x0)] = colour_bar(
-            bw if k < n - 1 else width - x0, height, lo, hi, cmap, label, unit, PANEL_BACKGROUND)
+            bw if k < n - 1 else width - x0, height, lo, hi, cmap, label, unit, PANEL_BACKGROUND, note)
     return row
 
 

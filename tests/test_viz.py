@@ -159,6 +159,51 @@ def test_panel_has_a_depth_colour_bar_in_metres_and_a_grey_grid():
     assert viz.colour_bar(8, 30, 0.5, 9.87, "jet", "depth")[:20].max() == viz.PANEL_BACKGROUND   # no room: no text
 
 
+def _office(h=24, w=96, seed=1):
+    """An office-like frame: desk, chairs and wall at 1.5-3 m, one far corner (a corridor) at 9.33 m."""
+    rng = np.random.default_rng(seed)
+    gt = rng.uniform(1.5, 3.0, (h, w, 1)).astype(np.float32)
+    gt[:4, -10:] = 9.33                                                # the far corner: 1.7 % of the pixels
+    gt[-2:, :4] = 0                                                    # no ground truth there
+    pred = (gt + rng.normal(0, 0.02, gt.shape)).clip(1.46, None).astype(np.float32)
+    sparse = np.where(rng.random(gt.shape) < 0.1, gt, 0).astype(np.float32)
+    return rng.random((h, w, 3)).astype(np.float32), sparse, pred, gt
+
+
+def test_a_far_corner_does_not_stretch_the_depth_colours_and_the_bar_says_the_range():
+    rgb, sparse, pred, gt = _office()
+    h, w = gt.shape[:2]
+    lo, hi = viz.depth_range(sparse, pred, gt)
+    both = np.concatenate([gt[gt > 0], pred.ravel()])
+    np.testing.assert_allclose((lo, hi), np.percentile(both, [2, 98]), rtol=1e-6)
+    assert 1.5 <= lo < 1.6 and 2.9 < hi < 3.05                         # the scene, not 1.46-9.33 m
+    assert viz.depth_range(sparse, pred) == tuple(float(x) for x in np.percentile(pred, [2, 98]))  # no gt
+    assert viz.depth_range(sparse, pred, gt, vmin=1.0, vmax=5.0) == (1.0, 5.0)
+    plane_depths = np.linspace(1.0, 10.0, 8).astype(np.float32)
+    index = np.abs(pred - plane_depths).argmin(-1)[..., None]
+    tiles = dict(viz.panel_tiles(rgb, sparse, pred, index, None, gt, num_planes=8, planes=plane_depths))
+    rows = slice(15, None)                                             # below the label
+    for name, want in (("prediction", viz.colorize_depth(pred, lo, hi)),
+                       ("ground truth", viz.colorize_depth(gt, lo, hi)),
+                       ("planes", viz.colorize_depth(plane_depths[index[..., 0]], lo, hi)),
+                       ("sparse", viz.draw_sparse(rgb, sparse, vmin=lo, vmax=hi))):
+        np.testing.assert_array_equal(tiles[name][rows], want[rows], err_msg=name)   # one range for every tile
+    far = viz.colorize_depth(np.array([[lo, hi]]), lo, hi)[0, 1]
+    assert (tiles["prediction"][:4, -10:] == far).all()                  # the corner takes the far end's colour
+    # the depth bar (the first of two under a 5-column grid) carries the range and how it was chosen
+    panel = viz.prediction_panel(rgb, sparse, pred, gt=gt, ncols=5)
+    bar_h, pad = viz.panel_bar_height(h), 2
+    bw = (panel.shape[1] - pad) // 2
+    note = viz.depth_range_note(lo, hi)
+    assert note == f"2-98 %: {lo:.2f}-{hi:.2f}"
+    bar = panel[-bar_h:, :bw]
+    np.testing.assert_array_equal(bar, viz.colour_bar(bw, bar_h, lo, hi, "jet", "depth", "m", note=note))
+    assert (bar != viz.colour_bar(bw, bar_h, lo, hi, "jet", "depth", "m")).any()      # the note is written
+    fixed = viz.prediction_panel(rgb, sparse, pred, gt=gt, ncols=5, vmin=1.0, vmax=5.0)[-bar_h:, :bw]
+    np.testing.assert_array_equal(fixed, viz.colour_bar(bw, bar_h, 1.0, 5.0, "jet", "depth", "m",
+                                                        note="set: 1.00-5.00"))
+
+
 def test_save_png(tmp_path):
     rgb = np.zeros((H, W, 3), np.uint8)
     rgb[..., 0] = 200  # pure red
