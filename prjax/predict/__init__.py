@@ -46,6 +46,15 @@ PNG; the ``.npy`` stays dense. ``predictions.json`` records ``min_confidence`` a
 ``kept_rmse`` / ``kept_mae`` over the kept pixels with ground truth. How well the confidence
 ranks the errors is measured by :mod:`prjax.robustness` (sparsification curves, AUSE).
 
+``--ply`` (with ``--intrinsics``: a file of the 9 numbers of K, row by row, or a folder of one
+``<stem>.txt`` per frame, as the folder dataset's ``intrinsics/``; without it ``--ply`` is refused
+before any work) adds ``<stem>.ply``: the predicted depth as a coloured point cloud, binary
+little-endian PLY in metres in the camera frame (x right, y down, z forward; ``X = (u - cx) z / fx``,
+``Y = (v - cy) z / fy``, ``Z = z``), with ``uchar red, green, blue`` from the RGB frame and (PR-Net)
+``float confidence``; pixels under ``--min_confidence`` are left out (:mod:`prjax.predict.ply`;
+``predictions.json`` records ``intrinsics`` and per frame ``ply_points``). Written through a temporary
+file renamed over the target, like ``predictions.json``.
+
 ``--kitti_submission`` writes only what the KITTI depth-completion benchmark expects: one
 16-bit PNG per input, named like the **sparse** input file (``velodyne_raw``), directly
 in ``--out`` (zip the folder's contents to submit).
@@ -76,13 +85,15 @@ prints it and exits with status 2.
 
 Where things are: :mod:`prjax.predict.frames` (matching and reading the frames),
 :mod:`prjax.predict.outdir` (the output folder and ``predictions.json``), :mod:`prjax.predict.run`
-(the run: network, files, records).
+(the run: network, files, records), :mod:`prjax.predict.ply` (the point clouds).
 """
 
-from prjax.predict.frames import (check_depth_scale, check_min_confidence, load_user_frame, load_user_frames,
-                                  match_frames)
+from prjax.predict.frames import (check_depth_scale, check_min_confidence, check_ply, load_user_frame,
+                                  load_user_frames, match_frames, read_frame_intrinsics)
+from prjax.predict.ply import depth_to_points, write_ply
 from prjax.predict.outdir import PNG_MARK, PREDICTIONS_FILE, check_out_dir, output_names
 from prjax.predict.run import predict_frames
 
-__all__ = ["PNG_MARK", "PREDICTIONS_FILE", "check_depth_scale", "check_min_confidence", "check_out_dir",
-           "load_user_frame", "load_user_frames", "match_frames", "output_names", "predict_frames"]
+__all__ = ["PNG_MARK", "PREDICTIONS_FILE", "check_depth_scale", "check_min_confidence", "check_out_dir", "check_ply",
+           "depth_to_points", "load_user_frame", "load_user_frames", "match_frames", "output_names", "predict_frames",
+           "read_frame_intrinsics", "write_ply"]

@@ -13,11 +13,12 @@ import numpy as np
 
 from prjax.data import units
 from prjax.data.folder import DepthFiles, load_frame
-from prjax.data.io import IMAGE_EXTS
+from prjax.data.io import IMAGE_EXTS, read_intrinsics_txt
 from prjax.errors import DataError, UsageError
 from prjax.paths import absolute
 
-__all__ = ["check_depth_scale", "check_min_confidence", "load_user_frame", "load_user_frames", "match_frames"]
+__all__ = ["check_depth_scale", "check_min_confidence", "check_ply", "load_user_frame", "load_user_frames",
+           "match_frames", "read_frame_intrinsics"]
 
 
 def _list(folder: pathlib.Path, exts) -> list[pathlib.Path]:
@@ -119,3 +120,38 @@ def check_min_confidence(min_confidence, ck=None) -> float | None:
         raise UsageError(f"--min_confidence needs PR-Net's per-pixel confidence, but {ck.path} holds a "
                          f"{ck.name!r} network, which has none")
     return c
+
+
+def check_ply(ply: bool, intrinsics, kitti_submission: bool = False) -> None:
+    """``--ply`` needs ``--intrinsics`` (the point cloud is K^-1 (u, v, 1) times depth) and is no part of the
+    KITTI layout; ``--intrinsics`` is read for ``--ply`` only. A UsageError otherwise, before any work."""
+    if ply and intrinsics is None:
+        raise UsageError("--ply needs the camera intrinsics K: pass --intrinsics FILE (the 9 numbers of K, row by "
+                         "row) or --intrinsics FOLDER (one <stem>.txt per frame)")
+    if ply and kitti_submission:
+        raise UsageError("--kitti_submission writes only the benchmark's PNGs: drop --ply (or --kitti_submission)")
+    if intrinsics is not None and not ply:
+        raise UsageError("--intrinsics is read for the point clouds of --ply only: add --ply, or drop --intrinsics")
+
+
+def read_frame_intrinsics(intrinsics, frames) -> list[np.ndarray]:
+    """K (3x3 float32, at the frame's resolution) of every frame from ``--intrinsics``: one file of the 9
+    numbers (:func:`prjax.data.io.read_intrinsics_txt`, also a 3x4 projection) for all frames, or a folder of
+    one ``<stem>.txt`` per frame, named by the RGB file's stem (the folder dataset's ``intrinsics/``)."""
+    p = absolute(intrinsics)
+    if p.is_file():
+        ks = [read_intrinsics_txt(p)] * len(frames)
+    elif p.is_dir():
+        missing = [pathlib.Path(r).stem + ".txt" for r, _, _ in frames
+                   if not (p / (pathlib.Path(r).stem + ".txt")).is_file()]
+        if missing:
+            more = f" and {len(missing) - 3} more" if len(missing) > 3 else ""
+            raise DataError(f"--intrinsics {p}: no {', '.join(missing[:3])}{more} (one <stem>.txt per frame)")
+        ks = [read_intrinsics_txt(p / (pathlib.Path(r).stem + ".txt")) for r, _, _ in frames]
+    else:
+        raise DataError(f"--intrinsics: file or folder not found: {p}")
+    for (r, _, _), k in zip(frames, ks):
+        if not (np.isfinite(k).all() and k[0, 0] > 0 and k[1, 1] > 0 and np.allclose(k[2], (0, 0, 1))):
+            raise DataError(f"--intrinsics for {pathlib.Path(r).name}: K must be [[fx, s, cx], [0, fy, cy], [0, 0, 1]] "
+                            f"with fx, fy > 0, got {k.tolist()}")
+    return ks

@@ -21,14 +21,15 @@ PREDICTIONS_FILE = "predictions.json"
 PNG_MARK = {"Software": "prjax predict"}     # tEXt chunk in every PNG predict writes
 
 
-def output_names(frames, *, kitti_submission: bool = False, panels: bool = True) -> list[list[str]]:
+def output_names(frames, *, kitti_submission: bool = False, panels: bool = True,
+                 ply: bool = False) -> list[list[str]]:
     """Per frame, the file names predict writes for it in ``--out`` (the frame's name first, +".png")."""
     out = []
     for r, s_path, _ in frames:
         name = pathlib.Path(s_path if kitti_submission else r).stem
         files = [f"{name}.png"]
         if not kitti_submission:
-            files += [f"{name}.npy"] + ([f"{name}_panel.png"] if panels else [])
+            files += [f"{name}.npy"] + ([f"{name}_panel.png"] if panels else []) + ([f"{name}.ply"] if ply else [])
         out.append(files)
     return out
 
@@ -53,7 +54,7 @@ def _same_dir(a: pathlib.Path, b: pathlib.Path) -> bool:
 
 
 def check_out_dir(frames, out_dir, *, kitti_submission: bool = False, panels: bool = True,
-                  overwrite: bool = False) -> set[str]:
+                  overwrite: bool = False, ply: bool = False) -> set[str]:
     """Refuse an output folder that holds an input file (always) or a file predict did not write that
     it would replace (unless ``overwrite``); returns the files there that predict wrote earlier.
 
@@ -71,7 +72,8 @@ def check_out_dir(frames, out_dir, *, kitti_submission: bool = False, panels: bo
                          "predictions could replace: write them to another folder (--overwrite does not lift this)")
     if not out.is_dir():
         return set()
-    planned = [f for files in output_names(frames, kitti_submission=kitti_submission, panels=panels) for f in files]
+    planned = [f for files in output_names(frames, kitti_submission=kitti_submission, panels=panels, ply=ply)
+               for f in files]
     if not kitti_submission:
         planned.append(PREDICTIONS_FILE)
     listed = _listed_files(out) or set()

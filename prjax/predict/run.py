@@ -18,8 +18,9 @@ from prjax.data.pipeline import Holdout
 from prjax.errors import DataError, Interrupted, OutputError, StopSignals, UsageError
 from prjax.model import inference_fn
 from prjax.paths import absolute
-from prjax.predict.frames import check_min_confidence, load_user_frames
+from prjax.predict.frames import check_min_confidence, check_ply, load_user_frames, read_frame_intrinsics
 from prjax.predict.outdir import PNG_MARK, PREDICTIONS_FILE, check_out_dir, finished_earlier, output_names, write_json
+from prjax.predict.ply import depth_to_points, write_ply
 
 __all__ = ["predict_frames"]
 
@@ -28,7 +29,7 @@ _WARM: dict[int, set] = {}   # frame sizes each cached inference function has be
 
 def predict_frames(ck, frames, out_dir, *, depth_scale: float = 256.0, kitti_submission: bool = False,
                    panels: bool = True, min_confidence: float | None = None, overwrite: bool = False,
-                   holdout: float = 0.0, verbose: bool = True) -> list[dict]:
+                   holdout: float = 0.0, verbose: bool = True, ply: bool = False, intrinsics=None) -> list[dict]:
     """Run the network of ``ck`` (a :class:`prjax.checkpoint.Checkpoint`) on path triples, write the outputs.
 
     Every frame is read and checked before the first prediction, and the output folder too
@@ -37,20 +38,26 @@ def predict_frames(ck, frames, out_dir, *, depth_scale: float = 256.0, kitti_sub
     frame (also in predictions.json). ``min_confidence``: see the module docstring (PR-Net only;
     a UsageError otherwise). ``holdout`` > 0: a seeded fraction of each frame's points is held out of
     its input and scores the prediction (:class:`prjax.data.pipeline.Holdout`, the rule of evaluate's
-    ``--holdout``), for sparse data without ground truth.
+    ``--holdout``), for sparse data without ground truth. ``ply``: a coloured point cloud ``<name>.ply`` per
+    frame (:mod:`prjax.predict.ply`) with K from ``intrinsics`` (:func:`read_frame_intrinsics`), pixels under
+    ``min_confidence`` left out.
     """
     say = print if verbose else (lambda *a, **k: None)
+    check_ply(ply, intrinsics, kitti_submission)
     min_confidence = check_min_confidence(min_confidence, ck)
     if min_confidence is not None and kitti_submission:
         raise UsageError("--min_confidence leaves pixels empty, but the KITTI benchmark expects a dense depth map "
                          "for every pixel: drop one of --min_confidence and --kitti_submission")
     out = absolute(out_dir)
-    outputs = output_names(frames, kitti_submission=kitti_submission, panels=panels)
+    outputs = output_names(frames, kitti_submission=kitti_submission, panels=panels, ply=ply)
     names = _frame_names(outputs)
-    earlier = check_out_dir(frames, out, kitti_submission=kitti_submission, panels=panels, overwrite=overwrite)
+    earlier = check_out_dir(frames, out, kitti_submission=kitti_submission, panels=panels, overwrite=overwrite,
+                            ply=ply)
     samples, stats = _load_frames(frames, depth_scale, holdout)
+    ks = read_frame_intrinsics(intrinsics, frames) if ply else [None] * len(frames)
     head = {"checkpoint": str(ck.path), "step": ck.step, "depth_png_scale": 256.0, "min_confidence": min_confidence,
-            "depth_scale": float(depth_scale), "holdout": float(holdout) or None}
+            "depth_scale": float(depth_scale), "holdout": float(holdout) or None,
+            "intrinsics": str(absolute(intrinsics)) if ply else None}
     done = {} if kitti_submission else finished_earlier(out, head, frames, names, outputs, say)
     listing = _Listing(out, head, kitti_submission, records=[done[n] for n in names if n in done],
                        written=set(earlier) | {f for fs, n in zip(outputs, names) if n in done for f in fs})
@@ -60,7 +67,7 @@ def predict_frames(ck, frames, out_dir, *, depth_scale: float = 256.0, kitti_sub
 
     def predict(i):
         return _predict_frame(ck, fn, _WARM.setdefault(id(fn), set()), frames[i], samples[i], stats[i], names[i],
-                              out, listing.written.add, **options)
+                              out, listing.written.add, K=ks[i], **options)
 
     stopped = _predict_all(listing, [i for i, n in enumerate(names) if n not in done], outputs, names, predict)
     if stopped is not None:
@@ -142,7 +149,7 @@ def _predict_all(listing: _Listing, todo, outputs, names, predict) -> int | None
 
 
 def _predict_frame(ck, fn, seen, frame, s, st, name, out, begin, *, is_pr, kitti_submission, panels,
-                   min_confidence, holdout, say) -> dict:
+                   min_confidence, holdout, say, K=None) -> dict:
     """Predict one frame, write its files (``begin(file name)`` before each) and return its record."""
     rgb_path, sp_path, gt_path = frame
     res, depth, dt = _run_network(ck, fn, seen, s, rgb_path, say)
@@ -176,6 +183,12 @@ def _predict_frame(ck, fn, seen, frame, s, st, name, out, begin, *, is_pr, kitti
                 planes=np.asarray(res["planes"][0]) if is_pr else None)
             begin(f"{name}_panel.png")
             viz.save_png(out / f"{name}_panel.png", panel, text=PNG_MARK)
+        if K is not None:
+            begin(f"{name}.ply")
+            cloud = depth_to_points(depth, K, s["rgb"], keep=keep,
+                                    confidence=np.asarray(res["confidence"][0, ..., 0]) if is_pr else None)
+            write_ply(out / f"{name}.ply", cloud)
+            rec["ply_points"] = int(len(cloud["xyz"]))
     say(_frame_line(rec, name, min_confidence, holdout))
     return rec
 

@@ -6,6 +6,7 @@
     python -m prjax.predict --checkpoint runs/kitti --rgb test/image --sparse test/velodyne_raw \\
         --out submission/ --kitti_submission
     python -m prjax.predict --checkpoint runs/nyu --rgb rgb/ --sparse sparse/ --out pred/ --min_confidence 0.5
+    python -m prjax.predict --checkpoint indoor --rgb rgb/ --sparse sparse/ --out pred/ --ply --intrinsics K.txt
     python -m prjax.predict --checkpoint runs/nyu --rgb rgb/ --sparse sparse/ --depth_scale 1000 --out pred/ \\
         --overwrite                     # millimetre PNGs; replace files in pred/ that prjax did not write
 
@@ -18,7 +19,8 @@ from typing import Sequence
 
 from prjax import cli
 from prjax.data.pipeline import Holdout
-from prjax.predict import check_depth_scale, check_min_confidence, check_out_dir, match_frames, predict_frames
+from prjax.predict import (check_depth_scale, check_min_confidence, check_out_dir, check_ply, match_frames,
+                           predict_frames, read_frame_intrinsics)
 
 
 def build_parser():
@@ -43,22 +45,31 @@ def build_parser():
     p.add_argument("--holdout", type=float, default=0.0, metavar="F",
                    help="no ground truth: hold a seeded fraction F (0 < F < 1) of each frame's sparse points out of "
                         "the input and report RMSE / MAE (network and baselines) on them; 0 = off")
+    p.add_argument("--ply", action="store_true",
+                   help="also write <stem>.ply per frame: the depth as a coloured point cloud (binary PLY, metres, "
+                        "camera frame x right / y down / z forward, RGB colour and confidence); needs --intrinsics")
+    p.add_argument("--intrinsics", type=cli.path, metavar="K",
+                   help="for --ply: a text file of the 9 numbers of K (row by row) for every frame, or a folder of "
+                        "one <stem>.txt per frame (named like the RGB files)")
     p.add_argument("--quiet", action="store_true")
     return p
 
 
 def _main(args, overrides) -> int:
+    check_ply(args.ply, args.intrinsics, args.kitti_submission)
     check_min_confidence(args.min_confidence)        # the ranges before any file is read
     check_depth_scale(args.depth_scale)
     if args.holdout:
         Holdout(None, args.holdout)                       # the range, before anything is read
     frames = match_frames(args.rgb, args.sparse, args.gt)
     check_out_dir(frames, args.out, kitti_submission=args.kitti_submission, panels=not args.no_panels,
-                  overwrite=args.overwrite)                 # before the network is loaded
+                  overwrite=args.overwrite, ply=args.ply)   # before the network is loaded
+    if args.ply:
+        read_frame_intrinsics(args.intrinsics, frames)
     ck = cli.load_network(args, overrides)
     predict_frames(ck, frames, args.out, depth_scale=args.depth_scale, kitti_submission=args.kitti_submission,
                    panels=not args.no_panels, min_confidence=args.min_confidence, overwrite=args.overwrite,
-                   holdout=args.holdout, verbose=not args.quiet)
+                   holdout=args.holdout, verbose=not args.quiet, ply=args.ply, intrinsics=args.intrinsics)
     return 0
 
 
