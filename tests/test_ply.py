@@ -39,6 +39,12 @@ def test_points_colours_and_confidence_read_back(tmp_path):
     keep = conf >= 0.3                                                   # --min_confidence 0.3
     p = predict.write_ply(tmp_path / "f.ply", predict.depth_to_points(depth, K, rgb, conf, keep))
     assert not (tmp_path / "f.ply.tmp").exists()
+    with pytest.raises(OSError):                                         # a failed write leaves no file
+        predict.write_ply(tmp_path / "no_such_folder" / "f.ply", predict.depth_to_points(depth, K, rgb))
+    (tmp_path / "d.ply").mkdir()
+    with pytest.raises(OSError):
+        predict.write_ply(tmp_path / "d.ply", predict.depth_to_points(depth, K, rgb))
+    assert not (tmp_path / "d.ply.tmp").exists()
     vert = _read(p)
     assert vert.dtype.names == ("x", "y", "z", "red", "green", "blue", "confidence")
     assert [vert.dtype[n] for n in ("x", "red", "confidence")] == [np.dtype("<f4"), np.dtype("u1"), np.dtype("<f4")]

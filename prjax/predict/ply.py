@@ -66,8 +66,12 @@ def write_ply(path, points: dict) -> pathlib.Path:
               "(x right, y down, z forward)", f"element vertex {len(vertex)}"]
     header += [f"property {kinds[t]} {name}" for name, t in fields] + ["end_header"]
     tmp = p.with_name(p.name + ".tmp")
-    with open(tmp, "wb") as f:
-        f.write(("\n".join(header) + "\n").encode("ascii"))
-        vertex.tofile(f)
-    os.replace(tmp, p)
+    try:
+        with open(tmp, "wb") as f:
+            f.write(("\n".join(header) + "\n").encode("ascii"))
+            vertex.tofile(f)
+        os.replace(tmp, p)
+    except BaseException:
+        tmp.unlink(missing_ok=True)        # no half-written file left behind (a full disk, a second signal)
+        raise
     return p
