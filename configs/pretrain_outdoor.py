@@ -47,8 +47,8 @@ def get_config():
     c.data.prefetch = 4
     c.batch_size = 8
     c.data.train_size = 560                    # street windows per epoch, + 240 PandaSet windows: 100 steps
-    c.num_epochs = 16                          # 1600 steps, lr x0.2 every 6 epochs
-    c.optim.decay_every_epochs = 6
+    c.num_epochs = 10                          # 1000 steps, lr x0.2 every 4 epochs
+    c.optim.decay_every_epochs = 4
     c.data.val_size = 16
     c.eval_every_epochs = 2
     c.num_val_pictures = 2

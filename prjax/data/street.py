@@ -147,14 +147,16 @@ def _returns(scene, origin, D, rng):
     hit = np.isfinite(t_best) & (t_best < OUTDOOR_MAX)
     share = np.array([getattr(p, "lidar_return", 1.0) for p in scene["prims"]] + [0.0], np.float32)[id_best]
     share = share * np.clip(1.0 - 0.4 * (t_best - 40.0) / 40.0, 0.6, 1.0)         # fewer far away
-    ground = id_best == 0
+    ground = np.isin(id_best, [k for k, p in enumerate(scene["prims"]) if isinstance(p, synthetic.Ground)])
     share[ground] *= np.clip(10.0 * np.abs(D[ground, 1]), 0.3, 1.0)              # grazing angles on the road
     return t_best + np.float32(0.02) * rng.standard_normal(len(D), dtype=np.float32), hit & (rng.random(len(D)) < share)
 
 
-def scan(scene: dict, K: np.ndarray, height: int, width: int, camera: str, rng: np.random.Generator) -> np.ndarray:
-    """The sparse depth (height, width) float32 m (0 = no point) of the rig's LiDAR projected into the window."""
-    lidar = LIDARS[CAMERAS[camera].lidar]
+def scan(scene: dict, K: np.ndarray, height: int, width: int, camera: str, rng: np.random.Generator,
+         lidar: Lidar | None = None) -> np.ndarray:
+    """The sparse depth (height, width) float32 m (0 = no point) of the rig's LiDAR (or ``lidar``) projected
+    into the window."""
+    lidar = lidar or LIDARS[CAMERAS[camera].lidar]
     mount = np.array([rng.uniform(lo, hi) for lo, hi in lidar.mount])
     dirs = _ray_grid(np.asarray(K, np.float64), height, width, lidar, mount, rng)
     R = scene["R"]                                   # camera -> world (the LiDAR's axes are the camera's)
