@@ -129,12 +129,16 @@ def base_config() -> ml_collections.ConfigDict:
     c.data.train_frames = ()          # training frames: names, 'first-last' ranges, globs; () = all but val_frames
     c.data.val_frames = ()            # validation frames; () = all but train_frames (both (): every frame, in both)
     c.data.resize_long_side = 0       # > 0: frames resized first so their long side has this many pixels
+    c.data.holdout_fraction = 0.0     # > 0: learn from scans alone: each training sample holds out this share of
+                                      # its sparse points (seeded per frame and epoch) as its target, instead of
+                                      # gt/; validation without gt/ scores held-out points as --holdout does
     # mixed training (prjax/data/pipeline.py Mixed): real frames of a folder added to the training split
-    c.data.mix_path = ""              # a folder of RGB-D frames (rgb/, gt/, K.txt: as folder data)
+    c.data.mix_path = ""              # a folder of RGB-D frames (rgb/, gt/, K.txt: as folder data; or scans: below)
     c.data.mix_frames = ()            # its frames to train on (names, ranges, globs; () = all)
     c.data.mix_fraction = 0.0         # their share of every training epoch (0 = no mixing)
     c.data.mix_depth_scale = 1000.0   # its 16-bit PNG value per metre
     c.data.mix_resize_long_side = 0   # its frames resized first to this long side (0 = native)
+    c.data.mix_holdout_fraction = 0.0  # > 0: a folder of scans (rgb/ + sparse/, no gt/) learnt from held-out points
     # synthetic training data made more like real frames (prjax/data/synthetic.py; pretrained/RESEARCH.md):
     c.data.sparse_density_range = (0.0, 0.0)  # (lo, hi) > 0: points per pixel, log-uniform per training frame
     c.data.sparse_patterns = ("uniform",)     # training patterns mixed per frame: uniform | scanlines | keypoints
@@ -355,6 +359,14 @@ def _check_data(d, need) -> None:
          f"data.depth_scale={d.depth_scale}: need a positive number (16-bit PNG value per metre)")
     need(d.resize_long_side >= 0, f"data.resize_long_side={d.resize_long_side}: need >= 0 (0 = native size)")
     need(0.0 <= d.mix_fraction < 1.0, f"data.mix_fraction={d.mix_fraction}: need a share in [0, 1)")
+    for field in ("holdout_fraction", "mix_holdout_fraction"):
+        need(0.0 <= d[field] < 1.0, f"data.{field}={d[field]}: need a fraction in [0, 1) (0 = train on gt/)")
+    need(not d.holdout_fraction or d.dataset == "folder",
+         f"data.holdout_fraction={d.holdout_fraction} holds out points of folder data: it needs data.dataset='folder' "
+         "(a mixed-in folder: data.mix_holdout_fraction)")
+    need(not d.mix_holdout_fraction or d.mix_fraction,
+         f"data.mix_holdout_fraction={d.mix_holdout_fraction} applies to the mixed-in folder: it needs "
+         "data.mix_fraction > 0")
     need(not d.mix_fraction or (d.mix_path and os.path.isdir(os.path.expanduser(d.mix_path))),
          f"data.mix_fraction={d.mix_fraction} needs data.mix_path, an existing folder (got {d.mix_path!r})")
     need(all(isinstance(x, str) for x in tuple(d.train_frames) + tuple(d.val_frames)),

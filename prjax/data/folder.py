@@ -19,6 +19,20 @@ frames get ``num_sparse`` points in ``eval_pattern`` from :func:`prjax.data.spar
 (seed, frame), the same in every evaluation. Holes (0) in the ground truth are no measurement:
 no point is drawn there and no loss or metric counts them.
 
+Learning from scans alone (``config.data.holdout_fraction`` = F > 0, or ``mix_holdout_fraction`` for a
+mixed-in folder; :func:`prjax.data.pipeline._scan_targets`): a folder of ``rgb/`` + ``sparse/`` and no
+``gt/`` (LiDAR scans) trains on its own points. Every training sample, after its crop and flip, holds
+out a seeded F of its sparse points as its target and feeds the rest as its input, drawn anew per
+(seed, frame, epoch) (:class:`prjax.data.pipeline.Holdout`); the loss counts only the target's
+pixels (gt = 0 counts for nothing). A folder with ``gt/`` (a second sensor) trains on gt/ when F = 0
+and on the held-out points when F > 0; a folder without gt/ and F = 0 cannot train (a DataError naming
+the setting). Validation without gt/ is ``--holdout F``'s protocol (seeded by (seed, frame), the same
+points every time), and so is the linear interpolation it reports. What this supervision cannot
+teach: the held-out points lie on the same scan lines as the input, so the network is never scored
+between scan lines or where the LiDAR never reaches (sky, the top of the frame), and a scan's own
+errors (background points showing through near edges, seen from the LiDAR's other viewpoint) are
+targets too.
+
 A split by name (``frames`` / ``exclude``; ``config.data.train_frames`` / ``val_frames``): each
 entry is a frame name (file stem), a range ``first-last`` (inclusive, in sorted-name order; numbers
 of one width sort as numbers) or a glob (``seq1_*``); an entry that matches no frame is an error.

@@ -112,6 +112,13 @@ def _kitti(c, split: str, seed: int):
 
 
 def _folder(c, split: str, seed: int):
+    """The folder's split; a training split learns from its scans when ``data.holdout_fraction`` > 0
+    (:func:`_scan_targets`)."""
+    return _scan_targets(_folder_frames(c, split, seed), float(c.get("holdout_fraction", 0.0)),
+                         "holdout_fraction", split, seed)
+
+
+def _folder_frames(c, split: str, seed: int) -> FolderDataset:
     train = split == "train"
     train_frames, val_frames = tuple(c.get("train_frames", ())), tuple(c.get("val_frames", ()))
     mine, other = (train_frames, val_frames) if train else (val_frames, train_frames)
@@ -125,6 +132,32 @@ def _folder(c, split: str, seed: int):
                          eval_pattern=c.get("eval_pattern", "uniform"), long_side=int(c.get("resize_long_side", 0)),
                          augment=aug["augment"], aug_scale=aug["aug_scale"], aug_rotate=aug["aug_rotate"],
                          aug_flip=aug["aug_flip"], aug_color=aug["aug_color"])
+
+
+def _scan_targets(ds: FolderDataset, fraction: float, field: str, split: str, seed: int):
+    """Learning from scans alone (``data.<field>`` = ``fraction`` > 0): every training sample of ``ds`` holds out
+    a seeded ``fraction`` of its sparse points as its target, drawn per (seed, frame, epoch) after the crop and
+    flip (:class:`Holdout`, ``per_epoch``); the target replaces gt/ where the folder has one. Without gt/ and
+    without a fraction a training split has no target: one DataError line naming the setting. Validation
+    splits are returned as they are (a training run wraps them: :func:`validation_targets`)."""
+    if split != "train":
+        return ds
+    if fraction > 0:
+        return Holdout(ds, fraction, seed, per_epoch=True, field=f"data.{field}")
+    if not ds.has_gt:
+        raise DataError(f"folder {ds.root} has no gt/ to train on: learn from its scans with "
+                        f"--config.data.{field}=0.2 (a seeded 20% of each frame's points held out as its target)")
+    return ds
+
+
+def validation_targets(data_config, val_ds, seed: int):
+    """The validation split of a training run: a folder without gt/ learnt from its scans
+    (``data.holdout_fraction`` > 0) is scored by the protocol of ``--holdout``, :class:`Holdout` with that
+    fraction seeded by (seed, frame), the same points in every evaluation; anything else as it is."""
+    fraction = float(data_config.get("holdout_fraction", 0.0))
+    if fraction > 0 and not getattr(val_ds, "has_gt", True):
+        return Holdout(val_ds, fraction, seed, field="data.holdout_fraction")
+    return val_ds
 
 
 def _root(c) -> pathlib.Path:
@@ -156,6 +189,9 @@ def make_dataset(data_config, split: str, seed: int):
                drawn from gt/ (``num_sparse``, ``sparse_density_range``, ``sparse_patterns``,
                ``eval_pattern``), ``resize_long_side``, augmentation (train: random window of
                height x width; val: centre crop when height/width are set and the frames are larger).
+               ``holdout_fraction`` > 0: the training samples hold out that share of their points as
+               their target (learning from scans alone, :func:`_scan_targets`); a folder without gt/
+               cannot train without it (DataError).
     ``val_size`` > 0 caps the number of validation frames for the file-based sources.
     """
     name = data_config.dataset
@@ -170,14 +206,16 @@ def make_dataset(data_config, split: str, seed: int):
 
 def _mix_folder(c, seed: int):
     """The training frames of ``data.mix_path`` (a folder of real frames, prjax/data/folder.py) at the size and
-    with the sparse draws and augmentation of the primary training data."""
+    with the sparse draws and augmentation of the primary training data; a folder of scans without gt/ is
+    learnt from with ``data.mix_holdout_fraction`` > 0 (:func:`_scan_targets`)."""
     if not c.get("mix_path"):
         raise DataError("data.mix_fraction > 0 needs data.mix_path, a folder of RGB-D frames to mix in")
     m = dict(c.to_dict() if hasattr(c, "to_dict") else c)
     m.update(dataset="folder", path=c.mix_path, depth_scale=float(c.get("mix_depth_scale", 1000.0)),
              train_frames=tuple(c.get("mix_frames", ())), val_frames=(),
              resize_long_side=int(c.get("mix_resize_long_side", 0)))
-    return _folder(_Fields(m), "train", seed)
+    return _scan_targets(_folder_frames(_Fields(m), "train", seed), float(c.get("mix_holdout_fraction", 0.0)),
+                         "mix_holdout_fraction", "train", seed)
 
 
 class _Fields(dict):
@@ -213,15 +251,19 @@ class Mixed:
         return self.extra.get(i, epoch * self.passes + k)
 
 
+def layers(ds):
+    """``ds`` and the datasets it wraps (the wrappers of this module: LinearPrior, Holdout, Mixed's primary)."""
+    while ds is not None:
+        yield ds
+        ds = getattr(ds, "dataset", None) or getattr(ds, "primary", None)
+
+
 def shared_frames(a, b) -> int:
     """How many frames of folder dataset ``a`` are also frames of ``b`` (0 for other sources); the wrappers
-    of this module (LinearPrior, Mixed) are looked through."""
+    of this module (LinearPrior, Holdout, Mixed) are looked through."""
     def files(ds):
-        while not isinstance(ds, FolderDataset):
-            ds = getattr(ds, "dataset", None) or getattr(ds, "primary", None)
-            if ds is None:
-                return set()
-        return {f[0] for f in ds.frames}
+        folder = next((x for x in layers(ds) if isinstance(x, FolderDataset)), None)
+        return set() if folder is None else {f[0] for f in folder.frames}
     return len(files(a) & files(b))
 
 
@@ -245,26 +287,33 @@ class LinearPrior:
 
 
 class Holdout:
-    """A dataset scored on held-out points (``--holdout F``, for sparse data without ground truth): a seeded
-    fraction F of each frame's valid sparse points becomes its ground truth and leaves its input
-    (:func:`prjax.data.sparse.holdout_split`; the draw depends on (seed, frame index) only)."""
+    """A dataset whose targets are held-out points: a seeded fraction F of each frame's valid sparse points
+    becomes its ground truth and leaves its input (:func:`prjax.data.sparse.holdout_split`), for sparse data
+    without ground truth. It applies to the samples as ``dataset`` gives them (after their crop and flip).
+
+    Evaluation (``--holdout F``, and the validation of a run trained on scans alone): the draw depends on
+    (seed, frame index) only, the same points in every evaluation. ``per_epoch`` (training,
+    ``data.holdout_fraction``): on (seed, frame index, epoch), a new draw every epoch that a resumed run
+    repeats. ``field`` names the setting in the range error."""
 
     TAG = 0x401D
 
-    def __init__(self, dataset, fraction: float, seed: int = 0):
+    def __init__(self, dataset, fraction: float, seed: int = 0, *, per_epoch: bool = False, field: str = "--holdout"):
         if not 0.0 < float(fraction) < 1.0:
-            raise UsageError(f"--holdout must be a fraction in (0, 1), got {fraction}")
-        self.dataset, self.fraction, self.seed = dataset, float(fraction), int(seed)
+            raise UsageError(f"{field} must be a fraction in (0, 1), got {fraction}")
+        self.dataset, self.fraction, self.seed, self.per_epoch = dataset, float(fraction), int(seed), bool(per_epoch)
 
     def __len__(self) -> int:
         return len(self.dataset)
 
     def get(self, index: int, epoch: int = 0) -> dict:
-        return self.apply(self.dataset.get(index, epoch), index)
+        return self.apply(self.dataset.get(index, epoch), index, epoch)
 
-    def apply(self, sample: dict, index: int) -> dict:
-        """``sample`` (frame ``index``) with the held-out points as its ground truth and the rest as its input."""
-        rng = np.random.default_rng(np.random.SeedSequence([self.seed, self.TAG, int(index)]))
+    def apply(self, sample: dict, index: int, epoch: int = 0) -> dict:
+        """``sample`` (frame ``index`` in ``epoch``) with the held-out points as its ground truth and the rest as
+        its input."""
+        words = [self.seed, self.TAG, int(index)] + ([int(epoch)] if self.per_epoch else [])
+        rng = np.random.default_rng(np.random.SeedSequence(words))
         s = dict(sample)
         s["sparse"], s["gt"] = holdout_split(s["sparse"], self.fraction, rng)
         return s

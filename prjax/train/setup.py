@@ -25,7 +25,9 @@ def _make_data(config, shard_index: int, shard_count: int):
     local_batch = config.batch_size // shard_count
     train_ds = pipeline.make_dataset(config.data, "train", config.seed)
     val_ds = pipeline.make_dataset(config.data, "val", config.seed)
-    if config.model.get("prior_fill", "pushpull") == "linear":    # the host's linear prior, as at inference
+    val_ds = pipeline.validation_targets(config.data, val_ds, config.seed)    # scans alone: held-out points
+    # the host's linear prior, as at inference, from the input points (after any hold-out: wrapped outside it)
+    if config.model.get("prior_fill", "pushpull") == "linear":
         train_ds, val_ds = pipeline.LinearPrior(train_ds), pipeline.LinearPrior(val_ds)
     common = dict(prefetch=config.data.prefetch, num_workers=config.data.num_workers,
                   shard_index=shard_index, shard_count=shard_count)
@@ -158,6 +160,12 @@ class RunSetup:
                  f"{jax.device_count()} {jax.default_backend()} device(s) ({config.parallel}), {self.nproc} "
                  f"process(es) | {n_params / 1e6:.2f}M params | {self.steps_per_epoch} steps/epoch, "
                  f"{self.total_steps} steps | workdir {self.workdir}")
+        held_val = any(isinstance(x, pipeline.Holdout) for x in pipeline.layers(val_ds))
+        for field, frames in (("holdout_fraction", "training frame"), ("mix_holdout_fraction", "mixed-in frame")):
+            if d.get(field, 0.0):
+                self.say(f"learning from scans: a seeded {d[field]:.0%} of the points of every {frames} held out "
+                         f"as its target (data.{field})"
+                         + ("; validation on held-out points, as --holdout" if held_val else ""))
 
     def load_init_from(self) -> dict:
         """``config.init_from``: the parameters and BatchNorm statistics of a trained or shipped model to start
