@@ -245,3 +245,52 @@ def test_real_kitti_lidar_frames_fill_everything(realdata):
             out = fn(sparse)
             assert out.shape == sparse.shape + (1,)
             assert (out > 0).all() and out.min() >= lo - 1e-4 and out.max() <= hi + 1e-4
+
+
+# ----------------------------------------------------------------------------- linear interpolation
+def test_linear_fill_hand_computed_triangle():
+    s = np.zeros((6, 6), np.float32)
+    s[0, 0], s[0, 4], s[4, 0] = 1.0, 2.0, 3.0              # (v, u): depth = 1 + u / 4 + 2 v / 4
+    out = baselines.linear_fill(s)[..., 0]
+    assert out[1, 1] == pytest.approx(1.75) and out[2, 2] == pytest.approx(2.5) and out[0, 2] == pytest.approx(1.5)
+    assert out[5, 5] == 2.0 or out[5, 5] == 3.0              # outside the triangle: a nearest point
+
+
+def test_linear_fill_agrees_with_matplotlib_on_a_lidar_scan():
+    """On a simulated street scan (scan lines: long thin triangles), against matplotlib's independent
+    barycentric interpolation over the same triangles, wherever matplotlib finds a triangle."""
+    import matplotlib.tri
+    import scipy.spatial
+    from prjax.data.street import StreetDataset
+
+    s = StreetDataset(1, 128, 256, cameras=("kitti",), split="val").get(0)["sparse"][..., 0]
+    v, u = np.nonzero(s > 0)
+    tri = scipy.spatial.Delaunay(np.stack([u, v], 1).astype(np.float64))
+    mt = matplotlib.tri.Triangulation(u.astype(float), v.astype(float), tri.simplices)
+    gy, gx = np.mgrid[0:s.shape[0], 0:s.shape[1]]
+    ref = matplotlib.tri.LinearTriInterpolator(mt, s[v, u].astype(float))(gx.astype(float), gy.astype(float))
+    inside = ~np.ma.getmaskarray(ref)
+    assert inside.mean() > 0.3
+    out = baselines.linear_fill(s)[..., 0]
+    np.testing.assert_allclose(out[inside], np.asarray(ref)[inside], rtol=1e-5, atol=1e-4)
+
+
+def test_linear_fill_runs_its_lapack_calls_on_one_thread(monkeypatch):
+    """OpenBLAS's threads made one LiDAR frame take 10-30 s on a busy machine (bench/RESULTS.md): the
+    interpolation must run with one BLAS thread, whatever the process's setting."""
+    import scipy.interpolate
+    import threadpoolctl
+
+    seen = []
+    real = scipy.interpolate.LinearNDInterpolator
+
+    def spy(*a, **k):
+        seen.append([i["num_threads"] for i in threadpoolctl.threadpool_info() if i["user_api"] == "blas"])
+        return real(*a, **k)
+
+    monkeypatch.setattr(scipy.interpolate, "LinearNDInterpolator", spy)
+    s = np.zeros((20, 20), np.float32)
+    s[2, 2], s[2, 17], s[17, 9], s[10, 10] = 1.0, 2.0, 3.0, 2.5
+    with threadpoolctl.threadpool_limits(limits=2, user_api="blas"):
+        baselines.linear_fill(s)
+    assert seen and all(n == 1 for n in seen[0])
