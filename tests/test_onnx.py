@@ -37,7 +37,7 @@ from prjax import layers
 from prjax import model as model_lib
 from prjax import portable
 from prjax import pr
-from prjax.errors import ExportError
+from prjax.errors import DataError, ExportError
 from prjax.tools import export as export_cli
 
 ATOL_M = 1e-3            # metres, see the module docstring
@@ -151,6 +151,38 @@ def config_with_model(**fields):
     for k, v in fields.items():
         mc[k] = v
     return mc
+
+
+def _frame(h=16, w=24, seed=0):
+    rng = np.random.default_rng(seed)
+    sparse = np.where(rng.random((1, h, w, 1)) < 0.1, rng.uniform(0.5, 5.0, (1, h, w, 1)), 0).astype(np.float32)
+    return rng.integers(0, 256, (1, h, w, 3), dtype=np.uint8), sparse
+
+
+def test_onnx_inputs_reads_uint8_as_0_to_255_and_refuses_float_outside_0_1():
+    meta = export_lib.onnx_spec(config_with_model(), 16, 24)
+    rgb8, sparse = _frame()
+    feeds = export_lib.onnx_inputs(meta, rgb8, sparse)
+    np.testing.assert_allclose(feeds["rgb"], rgb8.astype(np.float32) / 255, rtol=1e-6)
+    assert feeds["rgb"].dtype == np.float32 and feeds["rgb"].max() <= 1.0
+    with pytest.raises(ValueError, match=r"^float rgb must lie in \[0, 1\], got values in \[0, 255\]: divide"):
+        export_lib.onnx_inputs(meta, rgb8.astype(np.float32), sparse)
+    with pytest.raises(ValueError, match="rgb must be uint8 .* got dtype int64"):
+        export_lib.onnx_inputs(meta, rgb8.astype(np.int64), sparse)
+
+
+@pytest.mark.parametrize("bad,message", [
+    (lambda s: s * 1000, "sparse frame 0 looks like millimetres, not metres"),
+    (lambda s: -s, "sparse frame 0 holds negative depths"),
+    (lambda s: np.where(s > 0, np.nan, 0), "sparse frame 0 holds NaN or inf"),
+    (lambda s: s * 0, "sparse frame 0 has no valid"),
+])
+def test_onnx_inputs_runs_predicts_unit_checks_on_sparse(bad, message):
+    meta = export_lib.onnx_spec(config_with_model(), 16, 24)
+    rgb8, sparse = _frame()
+    with pytest.raises(DataError, match=message) as e:
+        export_lib.onnx_inputs(meta, rgb8, bad(sparse).astype(np.float32))
+    assert "\n" not in str(e.value)
 
 
 # ============================================================================ converter errors

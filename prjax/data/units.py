@@ -46,6 +46,7 @@ import sys
 
 import numpy as np
 
+from prjax.data import io
 from prjax.errors import DataError
 
 MAX_RATIO = 1.5            # rule 1: median gt / sparse outside [1/1.5, 1.5] -> error
@@ -60,7 +61,7 @@ MM_RULE_MAX_SCALE = 500.0  # rule 3 applies to scales below this (not to millime
 KNOWN_FACTORS = {1000 / 256: "1000/256", 256 / 1000: "256/1000", 1000.0: "1000", 1 / 1000: "1/1000",
                  256.0: "256", 1 / 256: "1/256"}
 
-__all__ = ["check_frame", "frame_evidence", "warn_units"]
+__all__ = ["check_frame", "check_sparse_arrays", "frame_evidence", "warn_units"]
 
 
 def _is_png(path) -> bool:
@@ -135,6 +136,27 @@ def check_frame(sparse: np.ndarray | None, gt: np.ndarray | None, *, sparse_path
         _check_far(gt, gt_path, scale)
         if sparse is not None:
             _check_ratio(sparse, gt, sparse_path, gt_path, scale)
+
+
+def check_sparse_arrays(sparse: np.ndarray, what: str = "sparse") -> None:
+    """The checks predict runs on a sparse depth file, for arrays already in metres (``(B, H, W[, 1])``, as the
+    ONNX helper :func:`prjax.export.onnx_inputs` takes them): NaN / inf (use 0 for "no measurement"),
+    negative values, millimetres (:func:`prjax.data.io.check_metres`: median > 200 m or a point > 300 m) and a
+    frame without a point; one DataError line naming the frame."""
+    for i, frame in enumerate(np.asarray(sparse)):
+        name = f"{what} frame {i}"
+        if not np.isfinite(frame).all():
+            raise DataError(f"{name} holds NaN or inf: use 0 for \"no measurement\"")
+        if (frame < 0).any():
+            raise DataError(f"{name} holds negative depths (min {float(frame.min()):.3g}); sparse depth is metres, "
+                            "0 = no measurement")
+        valid = frame[frame > 0]
+        if not valid.size:
+            raise DataError(f"{name} has no valid (> 0) point: nothing to complete")
+        med, mx = float(np.median(valid)), float(valid.max())
+        if med > io.MAX_PLAUSIBLE_MEDIAN or mx > io.MAX_PLAUSIBLE_DEPTH:
+            raise DataError(f"{name} looks like millimetres, not metres (median {med:.1f}, max {mx:.1f}; expected "
+                            f"metres, max {io.MAX_PLAUSIBLE_DEPTH:g}): divide it by 1000")
 
 
 def frame_evidence(sparse: np.ndarray, sparse_path, scale: float = 256.0) -> str | None:

@@ -76,7 +76,8 @@ import numpy as np
 
 from prjax import portable
 from prjax.config import config_from_dict, config_to_dict
-from prjax.errors import ExportError, OutputError, UsageError
+from prjax.data import units
+from prjax.errors import DataError, ExportError, OutputError, UsageError
 from prjax.model import (INFERENCE_KEYS, forward, inference_outputs, planes_for, prior_dense_for, resize_inputs,
                          resize_outputs, working_size)
 from prjax.paths import absolute
@@ -508,8 +509,25 @@ def save_onnx(path, proto, overwrite: bool = False) -> pathlib.Path:
     return p
 
 
+def _rgb01(rgb) -> np.ndarray:
+    """Frames as float32 in [0, 1]: uint8 is read as 0..255 (divided by 255); float must already lie in [0, 1]."""
+    rgb = np.asarray(rgb)
+    if rgb.dtype == np.uint8:
+        return rgb.astype(np.float32) / np.float32(255.0)
+    if not np.issubdtype(rgb.dtype, np.floating):
+        raise DataError(f"rgb must be uint8 (0..255) or float in [0, 1], got dtype {rgb.dtype}")
+    rgb = rgb.astype(np.float32)
+    if rgb.size and not (np.isfinite(rgb).all() and rgb.min() >= 0.0 and rgb.max() <= 1.0):
+        raise DataError(f"float rgb must lie in [0, 1], got values in [{np.nanmin(rgb):.4g}, {np.nanmax(rgb):.4g}]"
+                        f"{' and NaN/inf' if not np.isfinite(rgb).all() else ''}: divide 0..255 values by 255, "
+                        "or pass them as uint8")
+    return rgb
+
+
 def _batched(rgb, sparse):
-    rgb = np.asarray(rgb, np.float32)
+    """(rgb, sparse) as (B, H, W, 3) float32 in [0, 1] and (B, H, W, 1) float32 metres, checked as predict checks
+    its files (:func:`_rgb01`, :func:`prjax.data.units.check_sparse_arrays`); one DataError line otherwise."""
+    rgb = _rgb01(rgb)
     sparse = np.asarray(sparse, np.float32)
     if rgb.ndim == 3:
         rgb, sparse = rgb[None], sparse[None]
@@ -518,12 +536,14 @@ def _batched(rgb, sparse):
     if rgb.ndim != 4 or rgb.shape[-1] != 3 or sparse.shape != rgb.shape[:3] + (1,):
         raise ValueError(f"rgb must be (B, H, W, 3) or (H, W, 3) and sparse the same (B, H, W[, 1]); got "
                          f"{rgb.shape} and {sparse.shape}")
+    units.check_sparse_arrays(sparse)
     return rgb, sparse
 
 
 def onnx_inputs(meta: dict, rgb, sparse) -> dict:
     """The host side of an ONNX export, before the graph (numpy, OpenCV, SciPy): frames ``rgb`` (B, H, W, 3)
-    in [0, 1] and ``sparse`` (B, H, W, 1) metres -> the graph's feeds. With ``inference_max_side`` the frames
+    uint8 (0..255) or float in [0, 1] and ``sparse`` (B, H, W, 1) metres -> the graph's feeds (float RGB outside
+    [0, 1], and sparse depth that fails predict's unit checks, are one DataError line). With ``inference_max_side`` the frames
     go to the working size (:func:`prjax.model.resize_inputs`: RGB area-averaged, each point to the pixel it
     falls in); with ``prior_fill="linear"`` the ``prior`` input is the Delaunay linear interpolation of the
     points (:func:`prjax.model.prior_dense_for`). The same steps as :func:`prjax.model.inference_fn`.
