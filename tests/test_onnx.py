@@ -185,6 +185,62 @@ def test_onnx_inputs_runs_predicts_unit_checks_on_sparse(bad, message):
     assert "\n" not in str(e.value)
 
 
+def _readme_onnx_snippet() -> str:
+    text = (pathlib.Path(__file__).resolve().parents[1] / "README.md").read_text()
+    blocks = [b.split("```", 1)[0] for b in text.split("```python\n")[1:]]
+    (snippet,) = [b for b in blocks if "onnx_outputs(" in b]
+    return snippet
+
+
+def test_the_readme_onnx_runtime_example_runs_as_written(monkeypatch):
+    """The README's ONNX Runtime example, with the shipped settings' metadata and a stand-in session (no export):
+    the call pattern of onnx_inputs / onnx_outputs works and the outputs come back at the frame size."""
+    import sys
+    import types
+
+    from prjax.config import base_config, config_to_dict
+
+    cfg = base_config()
+    for k, v in dict(prior="pyramid", prior_skip=True, prior_fill="linear", inference_max_side=256).items():
+        cfg.model[k] = v
+    meta = {**export_lib.onnx_spec(cfg.model, 480, 640), "batch": 1, "config": config_to_dict(cfg)}
+    seen = {}
+
+    class Session:
+        def __init__(self, path, providers=None):
+            seen["path"] = path
+
+        def run(self, names, feeds):
+            seen["feeds"] = {k: v.shape for k, v in feeds.items()}
+            shape = feeds["rgb"].shape[:3] + (1,)
+            return [np.full(shape, 3.0, np.float32), np.full(shape, 0.5, np.float32)][:len(names)]
+
+    monkeypatch.setitem(sys.modules, "onnxruntime", types.SimpleNamespace(InferenceSession=Session))
+    monkeypatch.setattr(export_lib, "read_onnx_metadata", lambda path: meta)
+    env: dict = {}
+    exec(compile(_readme_onnx_snippet(), "README.md", "exec"), env)
+    assert seen["feeds"] == {"rgb": (1, 192, 256, 3), "sparse": (1, 192, 256, 1), "prior": (1, 192, 256, 1)}
+    assert env["depth"].shape == env["confidence"].shape == (1, 480, 640, 1)
+
+
+def test_onnx_outputs_needs_the_sparse_input_and_keeps_measured_points():
+    """A point at 20 m, beyond the range of UA planes over 0.5-10 m: the output there is the measured 20 m, every
+    other pixel (in-range points included) the graph's read-out."""
+    from prjax.config import base_config, config_to_dict
+
+    full = base_config()
+    full.model.plane_setup, full.model.min_depth, full.model.max_depth = "UA", 0.5, 10.0
+    meta = {**export_lib.onnx_spec(full.model, 16, 24), "config": config_to_dict(full)}
+    _, sparse = _frame()
+    sparse[0, 3, 4, 0] = 20.0
+    graph = [np.full((1, 16, 24, 1), 9.9, np.float32), np.full((1, 16, 24, 1), 0.5, np.float32)]
+    out = export_lib.onnx_outputs(meta, graph, sparse)
+    assert out["depth"][0, 3, 4, 0] == 20.0
+    assert (np.delete(out["depth"].ravel(), 3 * 24 + 4) == np.float32(9.9)).all()
+    with pytest.raises(TypeError, match=r"takes the frames' sparse input .* not a frame size"):
+        export_lib.onnx_outputs(meta, graph, (16, 24))
+
+
 # ============================================================================ converter errors
 @needs_onnx
 def test_an_unsupported_primitive_is_named():

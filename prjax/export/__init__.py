@@ -565,19 +565,27 @@ def onnx_inputs(meta: dict, rgb, sparse) -> dict:
     return feeds
 
 
-def onnx_outputs(meta: dict, outputs, frame_size, sparse=None) -> dict:
-    """The host side after the graph: its outputs (a list in ``meta["outputs"]`` order, or a dict) as a dict,
-    resized back to ``frame_size`` = (H, W) when the graph ran at a working size (bilinear,
-    :func:`prjax.model.resize_outputs`); with the frames' ``sparse`` input (B, H, W, 1) a PR-Net's depth keeps
-    the measured value at every point beyond the model's range, as :func:`prjax.model.inference_outputs`
-    does (the planes recomputed here from ``sparse`` with the exported config)."""
+def onnx_outputs(meta: dict, outputs, sparse) -> dict:
+    """The host side after the graph: its outputs (a list in ``meta["outputs"]`` order, or a dict) as a dict at
+    the frames' size. ``sparse``: the frames' sparse input (B, H, W[, 1]) metres, as given to :func:`onnx_inputs`
+    (required: it sets the frame size, and a PR-Net's depth keeps the measured value at every point beyond the
+    model's range, as :func:`prjax.model.inference_outputs` does, the planes recomputed here from it with the
+    exported config). When the graph ran at a working size the outputs are resized back (bilinear,
+    :func:`prjax.model.resize_outputs`)."""
+    sp = np.asarray(sparse, np.float32)
+    if sp.ndim not in (2, 3, 4):
+        raise TypeError(f"onnx_outputs(meta, outputs, sparse) takes the frames' sparse input (B, H, W[, 1]) "
+                        f"metres, not a frame size (got shape {sp.shape}): it keeps the measured points")
+    if sp.ndim == 2 or (sp.ndim == 3 and sp.shape[-1] == 1):    # one frame: (H, W) or (H, W, 1)
+        sp = sp[None]
+    sp = sp if sp.ndim == 4 else sp[..., None]
     out = dict(outputs) if isinstance(outputs, dict) else dict(zip(meta["outputs"], outputs))
     out = {k: np.asarray(v) for k, v in out.items()}
+    frame_size = sp.shape[1:3]
     if tuple(frame_size) != (int(meta["height"]), int(meta["width"])):
         out = resize_outputs(out, tuple(frame_size))
-    if sparse is not None and "confidence" in out:
+    if "confidence" in out:
         mc = config_from_dict(meta["config"]).model
-        sp = np.asarray(sparse, np.float32)
         out["depth"] = np.asarray(inference_outputs({"depth": out["depth"], "planes": planes_for(sp, mc)}, sp,
                                                     ("depth",))["depth"])
     return out
@@ -641,5 +649,5 @@ class OnnxModel:
                 part = {k: np.concatenate([v] + [v[-1:]] * short) for k, v in part.items()}
             chunks.append([o[:b - short] for o in self.run(part)])
         outs = [np.concatenate(c) for c in zip(*chunks)]
-        return onnx_outputs(self.metadata, outs, rgb.shape[1:3], sparse)
+        return onnx_outputs(self.metadata, outs, sparse)
 
