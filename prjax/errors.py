@@ -76,8 +76,9 @@ class StopSignals:
     """While active: SIGINT (Ctrl-C) and SIGTERM (what schedulers send) only record the signal, so a loop
     finishes its current unit of work (a training step, a predicted frame), writes what it must and raises
     :class:`Interrupted` (training: ``prjax.train.Run.stop``; predict: ``prjax.predict.predict_frames``).
-    A second signal stops at once with ``KeyboardInterrupt``. Outside the main thread (signals cannot be
-    caught there) it does nothing."""
+    A second signal stops at once with ``KeyboardInterrupt``. A signal ignored when it starts (``SIG_IGN``:
+    SIGINT in a background job of a non-interactive shell or under ``nohup``) stays ignored; SIGTERM still
+    stops cleanly there. Outside the main thread (signals cannot be caught there) it does nothing."""
 
     SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
@@ -92,7 +93,8 @@ class StopSignals:
 
     def __enter__(self) -> "StopSignals":
         if threading.current_thread() is threading.main_thread():
-            self._previous = {s: signal.signal(s, self._handle) for s in self.SIGNALS}
+            self._previous = {s: signal.signal(s, self._handle) for s in self.SIGNALS
+                              if signal.getsignal(s) is not signal.SIG_IGN}
         return self
 
     def __exit__(self, *exc) -> None:

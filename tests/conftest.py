@@ -3,6 +3,7 @@
 import os
 import pathlib
 import shutil
+import signal
 
 import jax
 import pytest
@@ -112,3 +113,14 @@ def call_main(main, argv, capsys):
         code = e.code
     out = capsys.readouterr()
     return code, out.out, out.err
+
+
+@pytest.fixture
+def sigint_default():
+    """SIGINT handled as in an interactive start (Python's KeyboardInterrupt) for one test, restored after: a
+    suite started as a background job of a non-interactive shell or under nohup inherits SIGINT ignored, and a
+    test that sends itself SIGINT must not depend on how the suite was started (issue 29, item 2)."""
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, previous)
+

@@ -25,6 +25,7 @@ from conftest import call_main
 
 from prjax import checkpoint as ckpt_lib
 from prjax import cli
+from prjax import errors
 from prjax.config import apply_overrides, base_config
 from prjax.errors import ConfigError, PRJaxError
 from prjax.tools import evaluate as evaluate_cli
@@ -172,7 +173,7 @@ def test_checkpoint_save_failure_is_one_clean_error(tmp_path):
 
 # ------------------------------------------------------------------ signals
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
-def test_sigint_and_sigterm_print_the_same_one_line(signum, capsys):
+def test_sigint_and_sigterm_print_the_same_one_line(signum, capsys, sigint_default):
     """Issue 22, item 11: outside training's loop both stop a command with 'interrupted' and 128 + signal."""
     def body(args, overrides):
         os.kill(os.getpid(), signum)
@@ -183,6 +184,42 @@ def test_sigint_and_sigterm_print_the_same_one_line(signum, capsys):
     assert cli.run(body, cli.parser("x", "x"), []) == 128 + signum
     assert capsys.readouterr().err == "interrupted\n"
     assert signal.getsignal(signal.SIGTERM) == handler          # restored
+
+
+@pytest.fixture
+def sigint_ignored():
+    """SIGINT ignored, as in a background job of a non-interactive shell or under nohup; restored after."""
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    yield
+    signal.signal(signal.SIGINT, previous)
+
+
+def test_stop_signals_leave_an_ignored_sigint_ignored(sigint_ignored):
+    """Issue 30: an ignored SIGINT stays ignored under StopSignals (training, predict), SIGTERM is still taken."""
+    term = signal.getsignal(signal.SIGTERM)
+    with errors.StopSignals() as stop:
+        assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+        os.kill(os.getpid(), signal.SIGINT)           # ignored: not recorded
+        assert stop.signum is None
+        os.kill(os.getpid(), signal.SIGTERM)
+        assert stop.signum == signal.SIGTERM
+    assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN and signal.getsignal(signal.SIGTERM) == term
+
+
+def test_stop_signals_take_sigint_when_it_is_handled(sigint_default):
+    with errors.StopSignals() as stop:
+        os.kill(os.getpid(), signal.SIGINT)
+        assert stop.signum == signal.SIGINT
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+
+
+def test_an_ignored_sigint_does_not_stop_a_command(sigint_ignored, capsys):
+    def body(args, overrides):
+        os.kill(os.getpid(), signal.SIGINT)
+        return 0
+
+    assert cli.run(body, cli.parser("x", "x"), []) == 0
+    assert capsys.readouterr().err == ""
 
 
 def test_sigterm_stops_evaluate_with_one_line(tmp_path):

@@ -463,7 +463,8 @@ def test_sparse_points_beyond_the_models_range_are_reported_and_kept(tiny_workdi
 
 
 @pytest.mark.slow
-def test_an_interrupted_predict_keeps_its_records_and_continues(tiny_workdir, tmp_path, capsys, monkeypatch):
+def test_an_interrupted_predict_keeps_its_records_and_continues(tiny_workdir, tmp_path, capsys, monkeypatch,
+                                                               sigint_default):
     """Issue 22, item 5: SIGTERM / SIGINT after frame k of n left predictions.json with "frames": [] and every
     planned file. The frame being predicted is finished, predictions.json lists exactly the frames and files
     written, the same command continues with the missing frames, and a second signal (stop at once) leaves

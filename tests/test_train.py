@@ -165,7 +165,8 @@ SIGNAL_RUN_STEPS = 10   # past every point (validation at the epoch end, step 8)
 @pytest.mark.slow
 @pytest.mark.parametrize("point,signum", [(p, s) for p, s in zip(
     SIGNAL_POINTS, [signal.SIGINT, signal.SIGTERM, signal.SIGINT, signal.SIGTERM])], ids=lambda v: str(v))
-def test_signal_saves_a_consistent_checkpoint_and_resumes_exactly(base_run, tmp_path, monkeypatch, point, signum):
+def test_signal_saves_a_consistent_checkpoint_and_resumes_exactly(base_run, tmp_path, monkeypatch, point, signum,
+                                                                  sigint_default):
     """SIGINT / SIGTERM at several points of the loop (inside a step, while metrics are fetched, during
     validation, during a save): the run finishes the step, saves it under its own label, raises one
     Interrupted error (exit 128 + signal), and the resumed run matches the uninterrupted one."""
