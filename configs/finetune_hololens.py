@@ -38,7 +38,7 @@ def get_config():
     c.data.depth_scale = 1000.0                # millimetre PNGs
     c.data.train_frames = ("00003-00284",)
     c.data.val_frames = ("00305-00378",)
-    c.data.resize_long_side = 256              # the working size of model.inference_max_side = 256
+    c.data.resize_long_side = 256              # the working size; the run saves model.inference_max_side = 256
     c.data.height = 128                        # random training windows of the 256x172 frames
     c.data.width = 160
     c.data.sparse = "uniform"                  # drawn from gt/ (there is no sparse/)

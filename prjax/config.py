@@ -276,6 +276,31 @@ def apply_overrides(cfg, overrides: Sequence[str]):
 
 
 # ============================================================================ validation
+def trained_working_size(config) -> tuple[int, str | None]:
+    """The long side a run trains its frames at (``data.resize_long_side``, else with mixing
+    ``data.mix_resize_long_side``) and the field that sets it; (0, None) for frames at their own size."""
+    d = config.data
+    if int(d.get("resize_long_side", 0) or 0) > 0:
+        return int(d.resize_long_side), "data.resize_long_side"
+    if float(d.get("mix_fraction", 0.0) or 0.0) > 0 and int(d.get("mix_resize_long_side", 0) or 0) > 0:
+        return int(d.mix_resize_long_side), "data.mix_resize_long_side"
+    return 0, None
+
+
+def run_config(config) -> tuple[ml_collections.ConfigDict, str | None]:
+    """(the config a training run saves as its ``config.json``, a one-line note or None). A run trained at a
+    working size (:func:`trained_working_size`) predicts at it: its saved ``model.inference_max_side`` is that
+    size (unless set), so evaluate, predict, ship and export run larger frames at the size the network learned."""
+    side, field = trained_working_size(config)
+    if not side or int(config.model.get("inference_max_side", 0) or 0):
+        return config, None
+    saved = config_from_dict(config_to_dict(config))
+    saved.model.inference_max_side = side
+    return saved, (f"note: config.json saves model.inference_max_side={side} ({field}={side}, the size this run "
+                   "trains at): evaluate, predict, ship and export run larger frames at that size (pass "
+                   "--config.model.inference_max_side=0 there for the full size)")
+
+
 def validate_config(config: ml_collections.ConfigDict, *, num_devices: int | None = None,
                     num_processes: int | None = None) -> None:
     """Raise :class:`ConfigError` naming the field(s) of every config error, before anything compiles.
@@ -326,7 +351,8 @@ def _check_model(config, need) -> None:
          f"model.prior_fill={m.prior_fill!r} feeds the prior branch: it needs model.prior='pyramid'")
     need(not m.inference_max_side,
          f"model.inference_max_side={m.inference_max_side}: an inference-time setting (evaluate / predict); "
-         "training runs at the frame size (data.resize_long_side resizes folder frames)")
+         "training runs at the frame size: set data.resize_long_side (folder frames) and the run saves it as "
+         "its model.inference_max_side")
     need(config.loss.residual_from_depth in RESIDUAL_FROM_DEPTH,
          f"loss.residual_from_depth={config.loss.residual_from_depth!r}: expected one of {RESIDUAL_FROM_DEPTH}")
     need(config.loss.residual_target in RESIDUAL_TARGETS,

@@ -57,3 +57,30 @@ def test_fine_tune_the_shipped_model_on_a_recording(tmp_path, capsys):
     assert val["rmse"] < 2 * val["linear_prior/rmse"]
     cfg = json.loads((wd / "config.json").read_text())
     assert cfg["init_from"] == "pretrained/indoor" and cfg["model"]["prior_fill"] == "linear"
+
+
+def test_a_run_trained_at_a_working_size_predicts_at_it(tmp_path, capsys):
+    """Issue 30: configs/finetune_hololens.py trains at data.resize_long_side=256; its config.json must say
+    model.inference_max_side=256 so that evaluate, predict, ship and export (all read config.json through
+    checkpoint.load_checkpoint) run at that size by default; one note line says so."""
+    from conftest import small_config
+    from prjax.config import config_from_dict, run_config
+    from prjax.train.setup import RunSetup
+
+    cfg = small_config(**{"data.resize_long_side": 64})
+    setup = RunSetup(cfg, tmp_path / "run", 0.0)
+    try:
+        assert setup._open_workdir() is None
+    finally:
+        setup.ckpts.close()
+        setup.lock.release()
+    saved = json.loads((tmp_path / "run" / "config.json").read_text())
+    assert saved["model"]["inference_max_side"] == 64 and cfg.model.inference_max_side == 0
+    out = capsys.readouterr().out
+    assert out.count("\n") == 1 and out.startswith("note: config.json saves model.inference_max_side=64 "
+                                                   "(data.resize_long_side=64, the size this run trains at)")
+    mixed = small_config(**{"data.mix_fraction": 0.5, "data.mix_resize_long_side": 256})
+    assert run_config(mixed)[0].model.inference_max_side == 256
+    assert run_config(small_config())[1] is None             # native size: nothing to save
+    ft = config_from_dict(saved)
+    assert run_config(ft)[1] is None                         # set already: kept, no note

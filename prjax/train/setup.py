@@ -11,6 +11,7 @@ import numpy as np
 from flax import serialization
 
 from prjax import checkpoint as ckpt_lib
+from prjax.config import run_config
 from prjax.data import pipeline
 from prjax.errors import DataError, OutputError
 from prjax.train.logs import JsonlWriter
@@ -89,14 +90,17 @@ class RunSetup:
             self.lock = ckpt_lib.WorkdirLock(workdir).acquire()
         self.ckpts = ckpt_lib.Checkpoints(workdir, keep=config.keep_checkpoints, primary=self.primary)
         changes = None
+        saved, note = run_config(config)      # a run trained at a working size predicts at it (config.json)
+        if note:
+            self.say(note)
         if self.ckpts.latest_step() is not None:
-            diffs = ckpt_lib.check_resume_compatible(workdir, config)
+            diffs = ckpt_lib.check_resume_compatible(workdir, saved)
             changes = {k: v for k, v in diffs.items() if not k.startswith("distributed.")}
             if changes:
                 self.say("resuming with config changes: "
                          + ", ".join(f"{k}: {a!r} -> {b!r}" for k, (a, b) in changes.items()))
         if self.primary:
-            ckpt_lib.save_config(workdir, config)
+            ckpt_lib.save_config(workdir, saved)
         return changes
 
     def _count_steps(self, train_ds, val_ds) -> None:
