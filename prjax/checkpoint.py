@@ -65,7 +65,8 @@ import orbax.checkpoint as ocp
 from jax.experimental import multihost_utils
 
 from prjax import model as model_lib
-from prjax.config import apply_overrides, config_from_dict, config_to_dict, flatten_dict, load_config_file
+from prjax.config import (apply_overrides, check_inference_overrides, config_from_dict, config_to_dict, flatten_dict,
+                          load_config_file)
 from prjax.errors import (CheckpointError, CheckpointSaveError, ConfigError, IncompatibleCheckpointError, OutputError,
                           PRJaxWarning, WorkdirBusyError)
 from prjax.paths import absolute, write_text_atomic
@@ -821,11 +822,7 @@ def load_for_inference(checkpoint, config_path=None, overrides: Sequence[str] = 
     if config_path:
         return load_checkpoint(checkpoint, apply_overrides(load_config_file(absolute(config_path)), overrides),
                                which)
-    fixed = [o for o in overrides if o.startswith("model.")
-             and o.split("=")[0][len("model."):] not in COMPATIBLE_MODEL_FIELDS]
-    if fixed:
-        raise ConfigError(f"--config.{fixed[0].split('=')[0]}: the model settings come from the checkpoint's "
-                          "saved config and cannot be overridden")
+    check_inference_overrides(overrides, COMPATIBLE_MODEL_FIELDS)
     ck = load_checkpoint(checkpoint, None, which)
     if overrides:
         apply_overrides(ck.config, overrides)

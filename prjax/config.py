@@ -246,6 +246,25 @@ def _closest(key: str, cfg) -> str:
     return f"; did you mean {' or '.join(close)}?" if close else ""
 
 
+def check_inference_overrides(overrides: Sequence[str], allowed: Sequence[str]) -> None:
+    """A :class:`ConfigError` line for the first ``model.*`` override outside ``allowed`` (the model fields an
+    inference command may change; the checkpoint fixes the others): a field that does not exist gets a "did you
+    mean" (the allowed fields first), and the line names the fields that can be overridden."""
+    can = ", ".join(f"model.{f}" for f in allowed)
+    for item in overrides:
+        key = item.partition("=")[0]
+        field = key[len("model."):] if key.startswith("model.") else None
+        if field is None or field in allowed:
+            continue
+        if field not in base_config().model:
+            close = difflib.get_close_matches(field, list(allowed), n=1, cutoff=0.6)
+            hint = f"; did you mean model.{close[0]}?" if close else _closest(key, base_config())
+            raise ConfigError(f"unknown config field {key!r} (in --config.{item}){hint} (of model.*, only {can} "
+                              "can be overridden: the checkpoint fixes the rest)")
+        raise ConfigError(f"--config.{key}: the model settings come from the checkpoint's saved config and cannot "
+                          f"be overridden (of model.*, only {can} can)")
+
+
 def apply_overrides(cfg, overrides: Sequence[str]):
     """Apply ``field.sub=value`` overrides (from ``--config.field.sub=value``) to ``cfg`` in place.
 

@@ -150,3 +150,21 @@ def test_prior_gate_starts_as_the_half_blend_of_the_loaded_network_and_its_prior
     assert ckpt_lib.model_differences(old, {"model": mc.to_dict()}) == {}
     assert ckpt_lib.model_differences(old, {"model": _with(mc, prior_gate=True).to_dict()}) == {
         "model.prior_gate": (False, True)}
+
+
+@pytest.mark.parametrize("override,message", [
+    ("model.inferense_max_side=256", "unknown config field 'model.inferense_max_side' (in "
+     "--config.model.inferense_max_side=256); did you mean model.inference_max_side? (of model.*, only model.dtype, "
+     "model.prior_fill, model.inference_max_side can be overridden: the checkpoint fixes the rest)"),
+    ("model.num_plane=16", "did you mean model.num_planes or "),
+    ("model.num_planes=16", "--config.model.num_planes: the model settings come from the checkpoint's saved config "
+     "and cannot be overridden (of model.*, only model.dtype, model.prior_fill, model.inference_max_side can)"),
+])
+def test_a_model_override_at_inference_names_what_can_be_overridden(override, message, tmp_path):
+    """Issue 30: a typo in a model.* override of predict / evaluate gets a "did you mean" and the fields that can be
+    overridden (checked before the checkpoint is read: the path need not exist)."""
+    from prjax.checkpoint import load_for_inference
+
+    with pytest.raises(ConfigError) as e:
+        load_for_inference(tmp_path / "none", None, ["data.val_size=2", override])
+    assert message in str(e.value) and "\n" not in str(e.value)
