@@ -398,6 +398,9 @@ def _check_data(d, need) -> None:
          f"data.depth_scale={d.depth_scale}: need a positive number (16-bit PNG value per metre)")
     need(d.resize_long_side >= 0, f"data.resize_long_side={d.resize_long_side}: need >= 0 (0 = native size)")
     need(0.0 <= d.mix_fraction < 1.0, f"data.mix_fraction={d.mix_fraction}: need a share in [0, 1)")
+    need(not d.mix_path or d.mix_fraction > 0,
+         f"data.mix_path={d.mix_path!r} without data.mix_fraction (0: no mixing): set the share of every epoch "
+         "its frames take, e.g. --config.data.mix_fraction=0.5, or leave data.mix_path empty")
     need(not d.mix_fraction or (d.mix_path and os.path.isdir(os.path.expanduser(d.mix_path))),
          f"data.mix_fraction={d.mix_fraction} needs data.mix_path, an existing folder (got {d.mix_path!r})")
     need(all(isinstance(x, str) for x in tuple(d.train_frames) + tuple(d.val_frames)),

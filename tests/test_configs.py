@@ -84,6 +84,19 @@ def test_nyu_without_path_fails_validation():
         validate_config(load_config_file("nyu"))
 
 
+def test_a_mix_path_without_a_mix_fraction_is_refused(tmp_path):
+    """Issue 30: data.mix_path alone trained with no mixing and said nothing."""
+    c = load_config_file("synthetic_tiny")
+    c.data.mix_path = str(tmp_path)
+    with pytest.raises(ValueError) as e:
+        validate_config(c)
+    assert str(e.value).splitlines()[1].strip() == (
+        f"data.mix_path={str(tmp_path)!r} without data.mix_fraction (0: no mixing): set the share of every epoch its "
+        "frames take, e.g. --config.data.mix_fraction=0.5, or leave data.mix_path empty")
+    c.data.mix_fraction = 0.5
+    validate_config(c)
+
+
 def test_command_line_overrides_and_errors(tmp_path):
     """``--config.<field>=...`` reaches the config; bad fields / paths fail before training."""
     r = subprocess.run([sys.executable, str(REPO / "train.py"), "--config", str(REPO / "configs" / "nyu.py"),
