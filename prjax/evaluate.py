@@ -223,7 +223,7 @@ def make_eval_dataset(cfg, max_images: int = 0, holdout: float = 0.0):
     ``holdout`` > 0: scored on that fraction of each frame's points, held out of its input
     (:class:`prjax.data.pipeline.Holdout`)."""
     d = cfg.data
-    ds = pipeline.make_dataset(d, "val", cfg.seed)
+    ds = pipeline.make_dataset(d, "val", cfg.seed, scale_flag="--depth_scale")   # evaluate's, robustness's option
     if len(ds) == 0:
         raise DataError(f"the {d.dataset} evaluation split is empty")
     if holdout:

@@ -272,3 +272,26 @@ def test_mixed_training_config_reads_the_real_folder(tmp_path):
     c.data.mix_path = ""
     with pytest.raises(ValueError, match="mix_path"):
         make_dataset(c.data, "train", 0)
+
+
+def test_the_unit_warning_names_the_option_of_the_command(tmp_path, capsys):
+    """Issue 30: millimetre PNGs read with 256 get the flag the command takes: train --config.data.depth_scale=1000
+    (the mixed folder: --config.data.mix_depth_scale=1000), evaluate / robustness --depth_scale 1000."""
+    from test_folder import _recording
+
+    _recording(tmp_path)
+    c = base_config()
+    c.data.update_from_flattened_dict({"dataset": "folder", "path": str(tmp_path), "depth_scale": 256.0,
+                                       "sparse": "uniform", "height": 0, "width": 0})
+    make_dataset(c.data, "val", 0)
+    err = capsys.readouterr().err
+    assert "read with --config.data.depth_scale=256" in err and "pass --config.data.depth_scale=1000 " in err
+    assert "--depth_scale 1000" not in err
+    make_dataset(c.data, "val", 0, scale_flag="--depth_scale")
+    assert "pass --depth_scale 1000 " in capsys.readouterr().err
+    c.data.update_from_flattened_dict({"dataset": "synthetic", "height": 32, "width": 48, "train_size": 9,
+                                       "mix_path": str(tmp_path), "mix_fraction": 0.25, "mix_depth_scale": 256.0,
+                                       "sparse_density_range": (0.01, 0.05)})
+    make_dataset(c.data, "train", 0)
+    err = capsys.readouterr().err
+    assert "pass --config.data.mix_depth_scale=1000 " in err and "--config.data.depth_scale" not in err

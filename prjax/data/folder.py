@@ -121,11 +121,12 @@ def _crop(sample_parts, height, width, crop, name):
 
 def load_frame(rgb_path, sparse_path, gt_path=None, depth_scale: float = 256.0, K=None,
                height: int | None = None, width: int | None = None, crop: str = "center",
-               name: str | None = None, stats: dict | None = None) -> dict:
+               name: str | None = None, stats: dict | None = None, scale_flag: str = units.DEFAULT_FLAG) -> dict:
     """One Sample from files: RGB image, sparse depth (16-bit PNG / depth_scale or .npy metres),
     optional ground truth, optional K (3x3 array or a path to a 9-number text file).
 
-    The depth maps pass the unit checks of :func:`prjax.data.units.check_frame` (DataError).
+    The depth maps pass the unit checks of :func:`prjax.data.units.check_frame` (DataError; its advice names
+    ``scale_flag``, the option of the command that sets ``depth_scale``).
     ``stats``, when given, receives ``sparse_nonfinite`` / ``gt_nonfinite`` (NaN / inf pixels
     of a .npy, read as 0) and ``units`` (:func:`prjax.data.units.frame_evidence`, None = fine).
     """
@@ -136,9 +137,9 @@ def load_frame(rgb_path, sparse_path, gt_path=None, depth_scale: float = 256.0, 
     if gt_path is not None:
         gt, gt_nonfinite = read_depth_counted(gt_path, depth_scale)
         check_same_size(rgb, gt, "ground truth", gt_path)
-        units.check_frame(sparse, gt, sparse_path=sparse_path, gt_path=gt_path, scale=depth_scale)
+        units.check_frame(sparse, gt, sparse_path=sparse_path, gt_path=gt_path, scale=depth_scale, flag=scale_flag)
     else:
-        units.check_frame(sparse, None, sparse_path=sparse_path, scale=depth_scale)
+        units.check_frame(sparse, None, sparse_path=sparse_path, scale=depth_scale, flag=scale_flag)
         gt = np.zeros_like(sparse)
     if stats is not None:
         stats.update(sparse_nonfinite=sparse_nonfinite, gt_nonfinite=gt_nonfinite,
@@ -198,7 +199,8 @@ def select_frames(stems, spec, what: str = "frames") -> set:
     return chosen
 
 
-def check_units(frames, depth_scale: float = 256.0, max_frames: int = UNIT_CHECK_FRAMES) -> None:
+def check_units(frames, depth_scale: float = 256.0, max_frames: int = UNIT_CHECK_FRAMES,
+                scale_flag: str = units.DEFAULT_FLAG) -> None:
     """Read up to ``max_frames`` (rgb, sparse, gt) triples spread over ``frames`` and apply the unit
     rules of :mod:`prjax.data.units`: DataError when one frame is clearly wrong, one warning line
     on stderr when some look like millimetres read with a smaller scale (``sparse`` None: the
@@ -211,13 +213,14 @@ def check_units(frames, depth_scale: float = 256.0, max_frames: int = UNIT_CHECK
         rgb, sp, gt = frames[i][:3]
         if sp is None:
             depth = read_depth(gt, depth_scale)
-            units.check_frame(None, depth, sparse_path=None, gt_path=gt, scale=depth_scale)
+            units.check_frame(None, depth, sparse_path=None, gt_path=gt, scale=depth_scale, flag=scale_flag)
             evidence.append(units.frame_evidence(depth, gt, depth_scale))
             continue
         st: dict = {}
-        load_frame(rgb, sp, gt, depth_scale, K=np.eye(3), stats=st)
+        load_frame(rgb, sp, gt, depth_scale, K=np.eye(3), stats=st, scale_flag=scale_flag)
         evidence.append(st["units"])
-    units.warn_units(evidence, depth_scale, what="depth" if frames[idx[0]][1] is None else "sparse depth")
+    units.warn_units(evidence, depth_scale, what="depth" if frames[idx[0]][1] is None else "sparse depth",
+                     flag=scale_flag)
 
 
 SPARSE_SOURCES = ("given", "uniform", "lidar")
@@ -238,7 +241,8 @@ class FolderDataset:
                  check_depth_units: bool = True, *, frames=(), exclude=(), train: bool = False, seed: int = 0,
                  sparse: str = "given", num_sparse: int = 500, density_range=(0.0, 0.0), patterns=("uniform",),
                  eval_pattern: str = "uniform", long_side: int = 0, augment: bool = False,
-                 aug_scale: bool = True, aug_rotate: bool = True, aug_flip: bool = True, aug_color: bool = True):
+                 aug_scale: bool = True, aug_rotate: bool = True, aug_flip: bool = True, aug_color: bool = True,
+                 scale_flag: str = units.DEFAULT_FLAG):
         self.root = absolute(path)
         if not self.root.is_dir():
             raise DataError(f"folder not found: {self.root}")
@@ -289,7 +293,7 @@ class FolderDataset:
             self.frames.append((img, sp, gt, kf or k_all))
         if max_samples and max_samples > 0:
             self.frames = self.frames[:max_samples]
-        self.depth_scale = float(depth_scale)
+        self.depth_scale, self.scale_flag = float(depth_scale), scale_flag
         self.height, self.width, self.crop = height, width, crop
         self.K = None if K is None else np.asarray(K, np.float32)
         self.has_gt = gt_dir is not None
@@ -306,7 +310,7 @@ class FolderDataset:
         if self.draw and self.num_sparse <= 0 and not (self.train and self.density_range[1] > 0):
             raise DataError(f"drawing the sparse input needs num_sparse > 0, got {num_sparse}")
         if check_depth_units:
-            check_units(self.frames, self.depth_scale)
+            check_units(self.frames, self.depth_scale, scale_flag=scale_flag)
 
     def __len__(self) -> int:
         return len(self.frames)
@@ -318,12 +322,12 @@ class FolderDataset:
         img, sp, gt, kf = self.frames[index]
         K = self.K if self.K is not None else kf
         if sp is not None:
-            s = load_frame(img, sp, gt, self.depth_scale, K, name=img.stem)
+            s = load_frame(img, sp, gt, self.depth_scale, K, name=img.stem, scale_flag=self.scale_flag)
             return s["rgb"], s["sparse"][..., 0], s["gt"][..., 0], s["K"]
         rgb = read_rgb(img)
         depth = read_depth(gt, self.depth_scale)
         check_same_size(rgb, depth, "ground truth", gt)
-        units.check_frame(None, depth, sparse_path=None, gt_path=gt, scale=self.depth_scale)
+        units.check_frame(None, depth, sparse_path=None, gt_path=gt, scale=self.depth_scale, flag=self.scale_flag)
         if K is None:
             K = default_intrinsics(*rgb.shape[:2])
         elif isinstance(K, (str, pathlib.Path)):

@@ -116,7 +116,8 @@ def _folder(c, split: str, seed: int):
                          patterns=tuple(c.get("sparse_patterns", ("uniform",))),
                          eval_pattern=c.get("eval_pattern", "uniform"), long_side=int(c.get("resize_long_side", 0)),
                          augment=aug["augment"], aug_scale=aug["aug_scale"], aug_rotate=aug["aug_rotate"],
-                         aug_flip=aug["aug_flip"], aug_color=aug["aug_color"])
+                         aug_flip=aug["aug_flip"], aug_color=aug["aug_color"],
+                         scale_flag=c.get("scale_flag", "--config.data.depth_scale"))
 
 
 def _root(c) -> pathlib.Path:
@@ -129,8 +130,12 @@ def _root(c) -> pathlib.Path:
 DATASETS = {"synthetic": _synthetic, "nyu": _nyu, "kitti": _kitti, "folder": _folder}
 
 
-def make_dataset(data_config, split: str, seed: int):
+def make_dataset(data_config, split: str, seed: int, scale_flag: str | None = None):
     """The dataset named by ``data_config.dataset`` for ``split`` ("train" | "val").
+
+    ``scale_flag``: the option that sets ``data.depth_scale`` on the calling command, named by the unit checks of
+    folder data (default ``--config.data.depth_scale``, train's; evaluate: ``--depth_scale``; the mixed folder:
+    ``--config.data.mix_depth_scale``).
 
     synthetic: ``SyntheticDataset(scene, train_size | val_size, height, width, seed, split,
                sparse, num_sparse)``; both splits use (height, width); ``sparse="given"``
@@ -153,7 +158,10 @@ def make_dataset(data_config, split: str, seed: int):
     name = data_config.dataset
     if name not in DATASETS:
         raise DataError(f"unknown config.data.dataset {name!r}: expected one of {tuple(DATASETS)}")
-    ds = DATASETS[name](data_config, split, seed)
+    c = data_config
+    if scale_flag is not None and name == "folder":
+        c = _Fields({**_plain(data_config), "scale_flag": scale_flag})
+    ds = DATASETS[name](c, split, seed)
     fraction = float(data_config.get("mix_fraction", 0.0))
     if split == "train" and fraction > 0:
         ds = Mixed(ds, _mix_folder(data_config, seed), fraction)
@@ -165,11 +173,15 @@ def _mix_folder(c, seed: int):
     with the sparse draws and augmentation of the primary training data."""
     if not c.get("mix_path"):
         raise DataError("data.mix_fraction > 0 needs data.mix_path, a folder of RGB-D frames to mix in")
-    m = dict(c.to_dict() if hasattr(c, "to_dict") else c)
+    m = _plain(c)
     m.update(dataset="folder", path=c.mix_path, depth_scale=float(c.get("mix_depth_scale", 1000.0)),
              train_frames=tuple(c.get("mix_frames", ())), val_frames=(),
-             resize_long_side=int(c.get("mix_resize_long_side", 0)))
+             resize_long_side=int(c.get("mix_resize_long_side", 0)), scale_flag="--config.data.mix_depth_scale")
     return _folder(_Fields(m), "train", seed)
+
+
+def _plain(c) -> dict:
+    return dict(c.to_dict() if hasattr(c, "to_dict") else c)
 
 
 class _Fields(dict):

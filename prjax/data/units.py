@@ -64,6 +64,15 @@ KNOWN_FACTORS = {1000 / 256: "1000/256", 256 / 1000: "256/1000", 1000.0: "1000",
 __all__ = ["check_frame", "check_sparse_arrays", "frame_evidence", "warn_units"]
 
 
+DEFAULT_FLAG = "--depth_scale"   # the option that sets the scale (predict, evaluate); train: --config.data.depth_scale
+
+
+def _pass(flag: str, value) -> str:
+    """The option ``flag`` set to ``value`` as the command takes it: ``--depth_scale 1000`` or, for a config field,
+    ``--config.data.depth_scale=1000``."""
+    return f"{flag}={value}" if flag.startswith("--config.") else f"{flag} {value}"
+
+
 def _is_png(path) -> bool:
     return str(path).lower().endswith(".png")
 
@@ -83,7 +92,7 @@ def _factor_name(r: float) -> str:
     return ""
 
 
-def _check_ratio(sparse, gt, sparse_path, gt_path, scale: float) -> None:
+def _check_ratio(sparse, gt, sparse_path, gt_path, scale: float, flag: str = DEFAULT_FLAG) -> None:
     both = (sparse > 0) & (gt > 0)
     n = int(both.sum())
     if n < MIN_COMMON_POINTS:
@@ -93,13 +102,13 @@ def _check_ratio(sparse, gt, sparse_path, gt_path, scale: float) -> None:
         return
     sp_png, gt_png = _is_png(sparse_path), _is_png(gt_path)
     if sp_png and not gt_png:
-        advice = (f"the sparse PNG reads right with --depth_scale {_nice_scale(scale / r)} if the .npy ground "
+        advice = (f"the sparse PNG reads right with {_pass(flag, _nice_scale(scale / r))} if the .npy ground "
                   "truth is in metres")
     elif gt_png and not sp_png:
-        advice = (f"the ground-truth PNG reads right with --depth_scale {_nice_scale(scale * r)} if the .npy "
+        advice = (f"the ground-truth PNG reads right with {_pass(flag, _nice_scale(scale * r))} if the .npy "
                   "sparse depth is in metres")
     elif sp_png:
-        advice = ("the two PNGs use different scales, but one --depth_scale reads both: convert one of them "
+        advice = (f"the two PNGs use different scales, but one {flag} reads both: convert one of them "
                   "(or they are not the same frame)")
     else:
         advice = "both .npy files must hold metres (or they are not the same frame)"
@@ -108,7 +117,7 @@ def _check_ratio(sparse, gt, sparse_path, gt_path, scale: float) -> None:
                     f"{MAX_RATIO:g}x): {advice}: {sparse_path} and {gt_path}")
 
 
-def _check_far(depth, path, scale: float) -> None:
+def _check_far(depth, path, scale: float, flag: str = DEFAULT_FLAG) -> None:
     if not _is_png(path):
         return
     valid = depth[depth > 0]
@@ -118,24 +127,25 @@ def _check_far(depth, path, scale: float) -> None:
     if med <= MAX_MEDIAN:
         return
     if scale < 1000:
-        hint = (f"if it holds millimetres, pass --depth_scale 1000 (median {med * scale / 1000:.1f} m then)")
+        hint = f"if it holds millimetres, pass {_pass(flag, 1000)} (median {med * scale / 1000:.1f} m then)"
     else:
-        hint = "check the file's unit and --depth_scale"
-    raise DataError(f"depth PNG read with --depth_scale {scale:g} has its median point {med:.0f} m away "
+        hint = f"check the file's unit and {flag}"
+    raise DataError(f"depth PNG read with {_pass(flag, f'{scale:g}')} has its median point {med:.0f} m away "
                     f"(max {float(valid.max()):.0f} m), beyond the range of depth sensors (median <= "
                     f"{MAX_MEDIAN:g} m); {hint}: {path}")
 
 
 def check_frame(sparse: np.ndarray | None, gt: np.ndarray | None, *, sparse_path, gt_path=None,
-                scale: float = 256.0) -> None:
+                scale: float = 256.0, flag: str = DEFAULT_FLAG) -> None:
     """Rules 1 and 2 of the module docstring for one frame (decoded metres); DataError when one fires.
-    ``sparse`` None: a frame whose points are drawn from ``gt`` (rule 2 only)."""
+    ``sparse`` None: a frame whose points are drawn from ``gt`` (rule 2 only). ``flag``: the option of the
+    command that sets the scale, named in the advice (``--depth_scale``; train: ``--config.data.depth_scale``)."""
     if sparse is not None:
-        _check_far(sparse, sparse_path, scale)
+        _check_far(sparse, sparse_path, scale, flag)
     if gt is not None and gt_path is not None:
-        _check_far(gt, gt_path, scale)
+        _check_far(gt, gt_path, scale, flag)
         if sparse is not None:
-            _check_ratio(sparse, gt, sparse_path, gt_path, scale)
+            _check_ratio(sparse, gt, sparse_path, gt_path, scale, flag)
 
 
 def check_sparse_arrays(sparse: np.ndarray, what: str = "sparse") -> None:
@@ -177,10 +187,12 @@ def frame_evidence(sparse: np.ndarray, sparse_path, scale: float = 256.0) -> str
     return None
 
 
-def warn_units(evidence, scale: float = 256.0, file=None, what: str = "sparse depth") -> str | None:
+def warn_units(evidence, scale: float = 256.0, file=None, what: str = "sparse depth",
+               flag: str = DEFAULT_FLAG) -> str | None:
     """Print one ``warning:`` line (stderr) when some frames' :func:`frame_evidence` fired.
 
-    ``evidence``: one entry per frame checked (None = fine); ``what`` names the maps looked at.
+    ``evidence``: one entry per frame checked (None = fine); ``what`` names the maps looked at; ``flag``
+    the option that sets the scale (as in :func:`check_frame`).
     Returns the line (None when silent).
     """
     evidence = list(evidence)
@@ -188,7 +200,7 @@ def warn_units(evidence, scale: float = 256.0, file=None, what: str = "sparse de
     if not hits:
         return None
     line = (f"warning: {len(hits)} of {len(evidence)} {what} PNG(s) look like millimetres read with "
-            f"--depth_scale {scale:g} ({hits[0]}); if they hold millimetres, pass --depth_scale 1000 "
+            f"{_pass(flag, f'{scale:g}')} ({hits[0]}); if they hold millimetres, pass {_pass(flag, 1000)} "
             "(a heuristic: a file cannot prove its unit; check a frame whose depth you know)")
     print(line, file=file or sys.stderr, flush=True)
     return line
