@@ -61,6 +61,7 @@ from prjax import metrics as metrics_lib
 from prjax.checkpoint import Checkpoint
 from prjax.config import apply_overrides, config_to_dict
 from prjax.data import pipeline
+from prjax.data.sparse import holdout_unscored
 from prjax.errors import DataError, OutputError, UsageError
 from prjax.model import inference_fn
 from prjax.paths import absolute
@@ -263,7 +264,7 @@ def evaluate(cfg, checkpoint: Checkpoint | None = None, *, regression: Checkpoin
     ds = make_eval_dataset(cfg, max_images, holdout)
     max_depth = float(cfg.eval_max_depth) or None
     networks = _networks(checkpoint, regression)
-    scores = _Scores(networks, baselines, u)
+    scores = _Scores(networks, baselines, u, holdout)
     say(f"prjax evaluate: {cfg.data.dataset}"
         + (f" ({cfg.data.scene})" if cfg.data.dataset == "synthetic" else "")
         + f", {len(ds)} frames, methods: {', '.join(scores.labels[m] for m in scores.methods)}")
@@ -275,6 +276,9 @@ def evaluate(cfg, checkpoint: Checkpoint | None = None, *, regression: Checkpoin
         elif scores.n_frames == len(ds) or scores.n_frames // every != (scores.n_frames - n) // every:
             say(f"  {scores.n_frames}/{len(ds)} frames")
     if scores.n_frames and all(a.count == 0 for a in scores.accs.values()):
+        if scores.not_scored:
+            raise DataError(f"none of the {scores.n_frames} evaluation frames could be scored with --holdout "
+                            f"{holdout:g} (frame {scores.not_scored[0]['name']}: {scores.not_scored[0]['reason']})")
         raise DataError(f"none of the {scores.n_frames} {cfg.data.dataset} evaluation frames has ground truth "
                          f"(depth > 0){' in ' + cfg.data.path if cfg.data.path else ''}: nothing to evaluate; "
                          "for dense depth without ground truth use python -m prjax.predict")
@@ -313,8 +317,9 @@ class _Scores:
     """The per-image metrics of every method on the frames seen so far (:meth:`add_batch`), their sums,
     timings and (PR-Net) the sparse points beyond the model's range."""
 
-    def __init__(self, networks, baselines: Sequence[str], units: str):
-        self.networks, self.baselines, self.units = networks, tuple(baselines), units
+    def __init__(self, networks, baselines: Sequence[str], units: str, holdout: float = 0.0):
+        self.networks, self.baselines, self.units, self.holdout = networks, tuple(baselines), units, holdout
+        self.not_scored: list[dict] = []            # --holdout: frames with too few points to hold any out
         self.methods = [k for k, _ in networks] + list(baselines)
         self.labels = {k: c.label for k, c in networks}
         self.labels.update({k: bl.LABELS[k] for k in baselines})
@@ -335,11 +340,21 @@ class _Scores:
             row.update(to_units(vals, self.units) if nv > 0 else {k: None for k in metrics_lib.METRIC_KEYS})
             self.per_image[method].append(row)
 
+    def check_held_out(self, names, batch) -> None:
+        """--holdout: a frame left without a held-out point is recorded and said (one warning line each)."""
+        for name, sp, gt in zip(names, batch["sparse"], batch["gt"]):
+            if not (np.asarray(gt) > 0).any():
+                reason = holdout_unscored(int((np.asarray(sp) > 0).sum()), self.holdout)
+                self.not_scored.append({"name": name, "reason": reason})
+                print(f"warning: frame {name}: {reason}", file=sys.stderr, flush=True)
+
     def add_batch(self, batch: dict, batch_size: int, max_depth) -> int:
         """Score every method on one batch of frames -> the number of frames in it."""
         check_sparse_frames(batch)
         names = list(batch["name"])
         n = len(names)
+        if self.holdout:
+            self.check_held_out(names, batch)
         self.n_frames += n
         self.shapes.add(tuple(batch["rgb"].shape[1:3]))
         gt = jnp.asarray(batch["gt"])
@@ -376,6 +391,7 @@ def _results(cfg, scores: _Scores, u: str, max_depth, holdout: float, checkpoint
         "unit_names": UNIT_NAMES[u],
         "eval_max_depth": max_depth,
         "holdout": float(holdout) or None,
+        "holdout_not_scored": scores.not_scored if holdout else None,
         "checkpoint": None if checkpoint is None else str(checkpoint.path),
         "step": None if checkpoint is None else checkpoint.step,
         "regression_checkpoint": None if regression is None else str(regression.path),
@@ -411,7 +427,9 @@ def _results(cfg, scores: _Scores, u: str, max_depth, holdout: float, checkpoint
     head = (f"{cfg.data.dataset}{' ' + cfg.data.scene if cfg.data.dataset == 'synthetic' else ''}: "
             f"{scores.n_frames} frames ({', '.join('x'.join(map(str, s[::-1])) for s in sorted(shapes))} WxH), "
             f"mean over {scores.accs[scores.methods[0]].count} frames with ground truth"
-            + (f"; ground truth = {holdout:.0%} of each frame's points, held out of the input" if holdout else ""))
+            + (f"; ground truth = {holdout:.0%} of each frame's points, held out of the input" if holdout else "")
+            + (f"; {len(scores.not_scored)} frame(s) not scored (too few points to hold any out)"
+               if scores.not_scored else ""))
     results["table"] = head + "\n" + table
     return results
 

@@ -223,6 +223,36 @@ def test_frame_without_sparse_points_is_an_error(tmp_path, capsys):
     assert code == 2 and "has ground truth" in err and "prjax.predict" in err
 
 
+def test_holdout_says_which_frames_were_not_scored_and_why(tmp_path, capsys):
+    """Issue 30: --holdout 0.2 on frames of 1 or 2 points holds nothing out; each such frame is said (stderr and
+    metrics.json), and when no frame is left the error says why."""
+    import cv2
+
+    root = tmp_path / "frames"
+    for d in ("image", "sparse"):
+        (root / d).mkdir(parents=True)
+    for name, n in (("a", 40), ("b", 2), ("c", 1)):
+        sp = np.zeros((16, 16), np.uint16)
+        sp.flat[np.linspace(0, 255, n).astype(int)] = 512 + np.arange(n)
+        cv2.imwrite(str(root / "image" / f"{name}.png"), np.full((16, 16, 3), 100, np.uint8))
+        cv2.imwrite(str(root / "sparse" / f"{name}.png"), sp)
+    args = ["--baselines_only", "--dataset", "folder", "--data_path", str(root), "--holdout", "0.2",
+            "--baselines", "linear,nearest"]
+    code, out, err = run_main(args + ["--out", str(tmp_path / "o")], capsys)
+    assert code == 0, err
+    assert ("warning: frame b: not scored: --holdout 0.2 of its 2 sparse points is 0.4, which rounds to no held-out "
+            "point") in err
+    assert "warning: frame c: not scored: 1 sparse point, and at least one must stay in the input" in err
+    assert "mean over 1 frames with ground truth" in out and "2 frame(s) not scored" in out
+    res = json.loads((tmp_path / "o" / "metrics.json").read_text())
+    assert res["holdout"] == 0.2 and [r["name"] for r in res["holdout_not_scored"]] == ["b", "c"]
+    assert res["holdout_not_scored"][0]["reason"].startswith("not scored: --holdout 0.2 of its 2 sparse points")
+    (root / "image" / "a.png").unlink()
+    (root / "sparse" / "a.png").unlink()
+    code, _, err = run_main(args, capsys)
+    assert code == 2 and "error: none of the 2 evaluation frames could be scored with --holdout 0.2 (frame b: " in err
+
+
 def test_command_line_exit_code_without_traceback(tmp_path):
     r = subprocess.run([sys.executable, str(REPO / "evaluate.py"), "--checkpoint", str(tmp_path / "missing")],
                        capture_output=True, text=True, cwd=tmp_path, timeout=120)

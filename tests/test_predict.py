@@ -535,6 +535,23 @@ def test_an_interrupted_predict_keeps_its_records_and_continues(tiny_workdir, tm
     assert run_main(argv, capsys)[0] == 0 and calls == ["f0", "f1", "f2", "f3"]
 
 
+@pytest.mark.parametrize("n,reason", [
+    (2, "not scored: --holdout 0.2 of its 2 sparse points is 0.4, which rounds to no held-out point"),
+    (1, "not scored: 1 sparse point, and at least one must stay in the input (nothing to hold out)")])
+def test_a_holdout_frame_with_too_few_points_says_it_was_not_scored(n, reason):
+    """Issue 30: predict's record and frame line of a frame --holdout 0.2 could hold no point out of."""
+    from prjax.data.pipeline import Holdout
+
+    sp = np.zeros((8, 8, 1), np.float32)
+    sp.flat[:n] = 2.0
+    s = Holdout(None, 0.2).apply({"sparse": sp, "gt": np.zeros_like(sp), "rgb": np.zeros((8, 8, 3))}, 0)
+    assert not (s["gt"] > 0).any()
+    rec = {"width": 8, "height": 8, "sparse_points": n, "seconds": 0.01}
+    predict_run._score(rec, s, np.ones((8, 8), np.float32), s["gt"][..., 0], None, None, 0.2)
+    assert rec["not_scored"] == reason and "rmse" not in rec
+    assert predict_run._frame_line(rec, "f0", None, 0.2) == f"f0: 8x8, {n} sparse points, 10 ms, {reason}"
+
+
 def test_holdout_scores_on_held_out_points(tiny_workdir, tmp_path, capsys):
     """--holdout F (no ground truth): a seeded F of each frame's points is the ground truth, the rest the input;
     the network and the baselines are scored on those points, the same ones in every run."""

@@ -208,6 +208,23 @@ def draw_training_sparse(gt: np.ndarray, rgb: np.ndarray, rng: np.random.Generat
     return pattern_sparse(pattern, gt, rgb, count, rng)
 
 
+def holdout_count(n: int, fraction: float) -> int:
+    """How many of a frame's ``n`` valid points :func:`holdout_split` holds out: ``round(fraction * n)``, leaving
+    at least one in the input."""
+    return min(int(round(float(fraction) * n)), max(int(n) - 1, 0))
+
+
+def holdout_unscored(n: int, fraction: float) -> str | None:
+    """Why a frame with ``n`` valid points cannot be scored on held-out points (None when some are held out)."""
+    if holdout_count(n, fraction) > 0:
+        return None
+    if n <= 1:
+        return (f"not scored: {n} sparse point{'' if n == 1 else 's'}, and at least one must stay in the input "
+                "(nothing to hold out)")
+    return (f"not scored: --holdout {float(fraction):g} of its {n} sparse points is {float(fraction) * n:.2g}, "
+            "which rounds to no held-out point")
+
+
 def holdout_split(sparse: np.ndarray, fraction: float, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     """(input, held out) of a sparse map: ``round(fraction * n)`` of its ``n`` valid points, drawn without
     replacement from ``rng``, become the held-out ground truth and leave the input (at least one point
@@ -215,7 +232,7 @@ def holdout_split(sparse: np.ndarray, fraction: float, rng: np.random.Generator)
     truth (``--holdout``): the held-out points score a completion of the rest."""
     flat = np.asarray(sparse, np.float32).reshape(-1)
     valid = np.flatnonzero(flat > 0)
-    k = min(int(round(float(fraction) * valid.size)), max(valid.size - 1, 0))
+    k = holdout_count(valid.size, fraction)
     held = np.zeros_like(flat)
     if k > 0:
         pick = valid[rng.choice(valid.size, size=k, replace=False)]

@@ -15,6 +15,7 @@ from prjax import baselines as bl
 from prjax import depth as depth_lib
 from prjax import viz
 from prjax.data.pipeline import Holdout
+from prjax.data.sparse import holdout_unscored
 from prjax.errors import DataError, Interrupted, OutputError, StopSignals, UsageError
 from prjax.model import inference_fn
 from prjax.paths import absolute
@@ -224,6 +225,8 @@ def _score(rec: dict, s: dict, depth: np.ndarray, gt: np.ndarray, keep, gt_path,
     if keep is not None:
         rec.update({f"kept_{k}": v for k, v in _errors(depth, np.where(keep, gt, 0)).items()})
     rec["gt"] = str(gt_path) if gt_path is not None else f"holdout {holdout:g} of the sparse points"
+    if holdout and "rmse" not in rec:     # too few points to hold any out: said per frame, not silent
+        rec["not_scored"] = holdout_unscored(int((s["sparse"] > 0).sum()), holdout)
 
 
 def _frame_line(rec: dict, name: str, min_confidence, holdout: float) -> str:
@@ -233,6 +236,8 @@ def _frame_line(rec: dict, name: str, min_confidence, holdout: float) -> str:
     if "rmse" in rec:
         msg += (f", RMSE {rec['rmse']:.3f} m, MAE {rec['mae']:.3f} m (linear interpolation: RMSE "
                 f"{rec['baselines']['linear']['rmse']:.3f} m)" + (" on held-out points" if holdout else ""))
+    elif rec.get("not_scored"):
+        msg += f", {rec['not_scored']}"
     return msg
 
 
