@@ -294,3 +294,35 @@ def test_holdout_scores_on_held_out_points():
     assert not np.array_equal(a["gt"], b["gt"])                           # seeded by frame
     with pytest.raises(ValueError, match="--holdout must be a fraction"):
         Holdout(One(), 1.0)
+
+
+@pytest.mark.parametrize("npy", [False, True])
+def test_a_frame_whose_ground_truth_has_another_size_is_found_when_the_folder_is_opened(tmp_path, npy):
+    """Issue 30: found by training only when drawn; now one DataError naming the frame when the dataset is built,
+    from the file headers (PNG IHDR, .npy shape), for the ground truth and for the sparse depth."""
+    _recording(tmp_path, n=4)
+    bad = tmp_path / "gt" / "00002.png"
+    bad.unlink()
+    depth = np.full((30, 40), 2.0, np.float32)
+    if npy:
+        np.save(tmp_path / "gt" / "00002.npy", depth)
+    else:
+        cv2.imwrite(str(bad), (depth * 1000).astype(np.uint16))
+    with pytest.raises(DataError) as e:
+        FolderDataset(tmp_path, depth_scale=1000.0, sparse="uniform", check_depth_units=False)
+    assert str(e.value) == (f"frame 00002: RGB and ground truth have different sizes: rgb 96x64, ground truth 40x30 "
+                            f"(W x H): {tmp_path / 'gt' / ('00002.npy' if npy else '00002.png')}")
+
+
+def test_image_size_reads_headers_only(tmp_path):
+    from prjax.data.io import image_size
+
+    img = np.zeros((37, 53, 3), np.uint8)
+    for ext in (".png", ".jpg", ".bmp"):
+        cv2.imwrite(str(tmp_path / f"a{ext}"), img)
+        assert image_size(tmp_path / f"a{ext}") == (37, 53)
+    cv2.imwrite(str(tmp_path / "d.png"), np.zeros((37, 53), np.uint16))
+    np.save(tmp_path / "d.npy", np.zeros((37, 53, 1), np.float32))
+    assert image_size(tmp_path / "d.png") == image_size(tmp_path / "d.npy") == (37, 53)
+    (tmp_path / "junk.png").write_bytes(b"not a png")
+    assert image_size(tmp_path / "junk.png") is None

@@ -60,8 +60,8 @@ import numpy as np
 
 from prjax.data import units
 from prjax.data.io import (IMAGE_EXTS, check_same_size, color_jitter, crop_intrinsics, crop_offsets, flip_intrinsics,
-                           make_sample, read_depth, read_depth_counted, read_intrinsics_txt, read_rgb, resize_frame,
-                           scale_rotate_crop, working_size)
+                           image_size, make_sample, read_depth, read_depth_counted, read_intrinsics_txt, read_rgb,
+                           resize_frame, scale_rotate_crop, working_size)
 from prjax.data.sparse import PATTERNS, draw_training_sparse, eval_rng, lidar_sparse, pattern_sparse
 from prjax.errors import DataError
 from prjax.paths import absolute
@@ -223,6 +223,42 @@ def check_units(frames, depth_scale: float = 256.0, max_frames: int = UNIT_CHECK
                      flag=scale_flag)
 
 
+def _match_files(images, sparse_dir, gt_dir, k_dir, k_all) -> list[tuple]:
+    """(image, sparse or None, gt or None, K file or None) per image, matched by stem; DataError for a missing one."""
+    sparse_files = DepthFiles(sparse_dir) if sparse_dir is not None else None
+    gt_files = DepthFiles(gt_dir) if gt_dir is not None else None
+    frames = []
+    for img in images:
+        sp = None
+        if sparse_files is not None:
+            sp = sparse_files.find(img.stem)
+            if sp is None:
+                raise DataError(f"no sparse depth for {img.name}: expected {sparse_dir / (img.stem + '.png')} or .npy")
+        gt = None
+        if gt_files is not None:
+            gt = gt_files.find(img.stem)
+            if gt is None:
+                raise DataError(f"no ground truth for {img.name}: expected {gt_dir / (img.stem + '.png')} or .npy")
+        kf = _find(k_dir, img.stem, (".txt",)) if k_dir is not None else None
+        frames.append((img, sp, gt, kf or k_all))
+    return frames
+
+
+def check_sizes(frames) -> None:
+    """Every frame's sparse depth and ground truth have its image's size, read from the file headers
+    (:func:`prjax.data.io.image_size`: no decoding, so every frame is checked when the dataset is built, not
+    when training first draws it); one DataError naming the first frame that differs."""
+    for img, sp, gt, *_ in frames:
+        size = image_size(img)
+        if size is None:
+            continue
+        for what, path in (("sparse depth", sp), ("ground truth", gt)):
+            other = image_size(path) if path is not None else None
+            if other is not None and other != size:
+                raise DataError(f"frame {img.stem}: RGB and {what} have different sizes: rgb {size[1]}x{size[0]}, "
+                                f"{what} {other[1]}x{other[0]} (W x H): {path}")
+
+
 SPARSE_SOURCES = ("given", "uniform", "lidar")
 AUG_SCALE = (1.0, 1.5)      # the NYU recipe: zoom range, rotation (deg), colour jitter strength
 AUG_ROTATE = 5.0
@@ -273,26 +309,10 @@ class FolderDataset:
             if not images:
                 raise DataError(f"no frame of {rgb_dir} is left by the selection frames={tuple(frames)} "
                                 f"exclude={tuple(exclude)}")
-        self.frames = []
-        sparse_files = DepthFiles(sparse_dir) if sparse_dir is not None and not self.draw else None
-        gt_files = DepthFiles(gt_dir) if gt_dir is not None else None
-        for img in images:
-            sp = None
-            if sparse_files is not None:
-                sp = sparse_files.find(img.stem)
-                if sp is None:
-                    raise DataError(f"no sparse depth for {img.name}: expected {sparse_dir / (img.stem + '.png')} "
-                                    f"or .npy")
-            gt = None
-            if gt_files is not None:
-                gt = gt_files.find(img.stem)
-                if gt is None:
-                    raise DataError(f"no ground truth for {img.name}: expected {gt_dir / (img.stem + '.png')} "
-                                    f"or .npy")
-            kf = _find(k_dir, img.stem, (".txt",)) if k_dir is not None else None
-            self.frames.append((img, sp, gt, kf or k_all))
+        self.frames = _match_files(images, None if self.draw else sparse_dir, gt_dir, k_dir, k_all)
         if max_samples and max_samples > 0:
             self.frames = self.frames[:max_samples]
+        check_sizes(self.frames)
         self.depth_scale, self.scale_flag = float(depth_scale), scale_flag
         self.height, self.width, self.crop = height, width, crop
         self.K = None if K is None else np.asarray(K, np.float32)

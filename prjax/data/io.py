@@ -163,6 +163,50 @@ def read_kitti_calib(path: PathLike) -> dict:
     return out
 
 
+def _jpeg_size(f) -> tuple[int, int] | None:
+    """(height, width) from a JPEG's start-of-frame marker (walking the marker segments), None if not found."""
+    f.seek(2)
+    while True:
+        b = f.read(1)
+        while b == b"\xff":
+            b = f.read(1)
+        if not b:
+            return None
+        marker = b[0]
+        if marker in (0xD8, 0x01) or 0xD0 <= marker <= 0xD7:      # no length field
+            continue
+        head = f.read(2)
+        if len(head) < 2:
+            return None
+        length = int.from_bytes(head, "big")
+        if 0xC0 <= marker <= 0xCF and marker not in (0xC4, 0xC8, 0xCC):
+            sof = f.read(5)
+            return (int.from_bytes(sof[1:3], "big"), int.from_bytes(sof[3:5], "big")) if len(sof) == 5 else None
+        f.seek(length - 2, 1)
+
+
+def image_size(path: PathLike) -> tuple[int, int] | None:
+    """(height, width) of an image or depth file from its header alone (PNG IHDR, JPEG SOF, BMP; a .npy's shape
+    through ``mmap_mode="r"``), without decoding it; None when the format is not one of these or the header
+    cannot be read (the file is then checked when it is read)."""
+    p = str(path)
+    try:
+        if p.lower().endswith(".npy"):
+            shape = np.load(p, mmap_mode="r", allow_pickle=False).shape
+            return (int(shape[0]), int(shape[1])) if len(shape) >= 2 else None
+        with open(p, "rb") as f:
+            head = f.read(26)
+            if head[:8] == b"\x89PNG\r\n\x1a\n" and head[12:16] == b"IHDR":
+                return int.from_bytes(head[20:24], "big"), int.from_bytes(head[16:20], "big")
+            if head[:2] == b"\xff\xd8":
+                return _jpeg_size(f)
+            if head[:2] == b"BM" and len(head) >= 26:
+                return abs(int.from_bytes(head[22:26], "little", signed=True)), int.from_bytes(head[18:22], "little")
+    except (OSError, ValueError):
+        return None
+    return None
+
+
 def check_same_size(rgb: np.ndarray, depth: np.ndarray, what: str, path: PathLike) -> None:
     if rgb.shape[:2] != depth.shape[:2]:
         raise DataError(
