@@ -69,7 +69,7 @@ from prjax.config import (apply_overrides, check_inference_overrides, config_fro
                           load_config_file)
 from prjax.errors import (CheckpointError, CheckpointSaveError, ConfigError, IncompatibleCheckpointError, OutputError,
                           PRJaxWarning, WorkdirBusyError)
-from prjax.paths import absolute, write_text_atomic
+from prjax.paths import absolute, not_found, write_text_atomic
 
 log = logging.getLogger("prjax.checkpoint")
 
@@ -593,7 +593,7 @@ def resolve_checkpoint(path, which: str = "best") -> tuple[pathlib.Path, pathlib
     if not p.exists():
         shipped = _shipped(path)
         if shipped is None:
-            raise CheckpointError(f"checkpoint not found: {p}" + (
+            raise CheckpointError(not_found(p, "checkpoint") + (
                 f" (shipped models: {', '.join(pretrained_names())})" if pretrained_names() else ""))
         p = shipped
 

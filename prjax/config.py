@@ -35,7 +35,7 @@ from prjax.errors import ConfigError
 from prjax.losses import RESIDUAL_FROM_DEPTH, RESIDUAL_TARGETS
 from prjax.model import MODELS, PRIOR_FILLS
 from prjax.prior import PRIORS
-from prjax.paths import absolute
+from prjax.paths import absolute, not_found
 
 CONFIG_DIR = pathlib.Path(__file__).resolve().parents[1] / "configs"
 
@@ -48,7 +48,7 @@ def load_config_module(path) -> types.ModuleType:
     """Import a config file (``configs/*.py`` or a user's) as a module."""
     p = absolute(path)
     if not p.is_file():
-        raise ConfigError(f"config file not found: {p}")
+        raise ConfigError(not_found(p, "config file"))
     spec = importlib.util.spec_from_file_location(f"prjax_cfg_{p.stem}", p)
     mod = importlib.util.module_from_spec(spec)
     try:

@@ -46,6 +46,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import pathlib
 import sys
 import time
@@ -64,7 +65,7 @@ from prjax.data import pipeline
 from prjax.data.sparse import holdout_unscored
 from prjax.errors import DataError, OutputError, UsageError
 from prjax.model import inference_fn
-from prjax.paths import absolute
+from prjax.paths import absolute, not_found
 
 __all__ = ["BASELINE_METHODS", "evaluate", "format_table", "json_default", "table_units"]
 
@@ -204,7 +205,7 @@ def prepare_data_config(cfg, dataset: str | None = None, data_path: str | None =
             raise UsageError(f"--data_path is required for --dataset {d.dataset}")
         d.path = str(absolute(d.path))
         if not pathlib.Path(d.path).exists():
-            raise DataError(f"data path not found: {d.path}")
+            raise DataError(not_found(d.path, "data path"))
     return cfg
 
 
@@ -260,6 +261,8 @@ def evaluate(cfg, checkpoint: Checkpoint | None = None, *, regression: Checkpoin
     """
     say = print if verbose else (lambda *a, **k: None)
     _check_arguments(baselines, batch_size, max_images, regression)
+    if out_dir is not None:
+        check_out_dir(absolute(out_dir))         # before the evaluation, not after it
     u = table_units(cfg.data, cfg.model, units)
     ds = make_eval_dataset(cfg, max_images, holdout)
     max_depth = float(cfg.eval_max_depth) or None
@@ -432,6 +435,21 @@ def _results(cfg, scores: _Scores, u: str, max_depth, holdout: float, checkpoint
                if scores.not_scored else ""))
     results["table"] = head + "\n" + table
     return results
+
+
+def check_out_dir(out: pathlib.Path) -> None:
+    """An OutputError line unless ``out`` is (or can be created as) a folder evaluate can write ``metrics.json`` and
+    ``metrics.txt`` in: its nearest existing part must be a writable folder."""
+    for part in (out, *out.parents):
+        if part.exists():
+            if not part.is_dir():
+                raise OutputError(f"cannot write the evaluation results in {out}: {part} is a file, not a folder")
+            if not os.access(part, os.W_OK | os.X_OK):
+                raise OutputError(f"cannot write the evaluation results in {out}: {part} is not writable")
+            break
+    for name in ("metrics.json", "metrics.txt"):
+        if (out / name).is_dir():
+            raise OutputError(f"cannot write the evaluation results in {out}: {out / name} is a folder")
 
 
 def _write_results(results: dict, out: pathlib.Path, say) -> None:

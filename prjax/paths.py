@@ -6,6 +6,7 @@ writer) ever sees a relative path, and messages name the full path.
 """
 from __future__ import annotations
 
+import contextlib
 import os
 import pathlib
 
@@ -16,15 +17,44 @@ def absolute(path) -> pathlib.Path:
     return pathlib.Path(os.path.abspath(os.path.expanduser(os.fspath(path))))
 
 
+def not_found(path, what: str = "file") -> str:
+    """The message for a ``path`` that is not there: ``<what> not found: <path>``, or, for a symbolic link whose
+    target does not exist, that it is a dangling link and to what (a missing file it is not)."""
+    p = pathlib.Path(path)
+    if p.is_symlink() and not p.exists():
+        return f"{what} {p} is a dangling symbolic link to {os.readlink(p)} (that target does not exist)"
+    return f"{what} not found: {p}"
+
+
+def is_dangling(path) -> bool:
+    p = pathlib.Path(path)
+    return p.is_symlink() and not p.exists()
+
+
 def absolute_or_none(path) -> pathlib.Path | None:
     return None if path is None or path == "" else absolute(path)
 
 
-def write_text_atomic(path, text: str) -> pathlib.Path:
-    """Write ``text`` to ``path`` through a sibling ``<name>.tmp`` renamed over it: a reader never sees
-    a half-written file (OSError propagates; the caller names what failed)."""
+@contextlib.contextmanager
+def atomic_path(path):
+    """Within: a sibling temporary path to write ``path``'s new content to (``<stem>.tmp<suffix>``: the suffix
+    kept for writers that choose the format by it, OpenCV's PNG, ``np.save``'s .npy); renamed over ``path``
+    when the block ends, removed on any failure (a full disk, Ctrl-C), so neither a truncated ``path`` nor a
+    temporary file stays; an earlier file at ``path`` stays as it was."""
     p = absolute(path)
-    tmp = p.with_name(p.name + ".tmp")
-    tmp.write_text(text)
-    tmp.replace(p)
-    return p
+    tmp = p.with_name(f"{p.stem}.tmp{p.suffix}")
+    try:
+        yield tmp
+        tmp.replace(p)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            tmp.unlink(missing_ok=True)
+        raise
+
+
+def write_text_atomic(path, text: str) -> pathlib.Path:
+    """Write ``text`` to ``path`` through :func:`atomic_path`: a reader never sees a half-written file and a
+    failed write leaves no temporary one (OSError propagates; the caller names what failed)."""
+    with atomic_path(path) as tmp:
+        tmp.write_text(text)
+    return absolute(path)

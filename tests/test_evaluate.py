@@ -253,6 +253,21 @@ def test_holdout_says_which_frames_were_not_scored_and_why(tmp_path, capsys):
     assert code == 2 and "error: none of the 2 evaluation frames could be scored with --holdout 0.2 (frame b: " in err
 
 
+def test_an_unwritable_out_is_refused_before_the_evaluation(tmp_path, capsys, monkeypatch):
+    """Issue 30: --out was checked only when the results were written, after the whole evaluation."""
+    doc = tmp_path / "notes.txt"
+    doc.write_text("mine")
+
+    def no_evaluation(*a, **k):
+        raise AssertionError("evaluated before --out was checked")
+
+    monkeypatch.setattr(ev, "_iter_batches", no_evaluation)
+    for out, why in ((doc / "eval", f"{doc} is a file, not a folder"), (doc, f"{doc} is a file, not a folder")):
+        code, _, err = run_main(["--baselines_only", "--config.data.val_size=2", "--out", str(out)], capsys)
+        assert code == 2 and err == f"error: cannot write the evaluation results in {out}: {why}\n", err
+    assert doc.read_text() == "mine"
+
+
 def test_command_line_exit_code_without_traceback(tmp_path):
     r = subprocess.run([sys.executable, str(REPO / "evaluate.py"), "--checkpoint", str(tmp_path / "missing")],
                        capture_output=True, text=True, cwd=tmp_path, timeout=120)

@@ -172,3 +172,13 @@ def test_out_is_never_a_users_file_a_folder_or_under_a_file(tmp_path, capsys):
     p = export_lib.save_exported(tmp_path / "m.jaxexport", _FakeExported(), weights, meta)
     assert export_lib.is_export(p) and not export_lib.is_export(doc)
     export_lib.save_exported(p, _FakeExported(), weights, meta)                  # an earlier export: replaced
+
+
+@pytest.mark.parametrize("fmt,name", [("onnx", "model.onnx"), ("jaxexport", "model.jaxexport")])
+def test_a_folder_out_suggests_the_formats_file_name(tmp_path, capsys, fmt, name):
+    """Issue 30: export --format onnx --out <folder> suggested a .jaxexport name."""
+    (tmp_path / "folder").mkdir()
+    code, _, err = run_main(["--checkpoint", tmp_path / "no_such_run", "--height", 32, "--width", 32, "--format", fmt,
+                             "--out", tmp_path / "folder"], capsys)
+    assert code == 2 and err == (f"error: --out {tmp_path / 'folder'} is a folder: give the export's file name, e.g. "
+                                 f"{tmp_path / 'folder' / name}\n"), err

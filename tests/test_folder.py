@@ -326,3 +326,23 @@ def test_image_size_reads_headers_only(tmp_path):
     assert image_size(tmp_path / "d.png") == image_size(tmp_path / "d.npy") == (37, 53)
     (tmp_path / "junk.png").write_bytes(b"not a png")
     assert image_size(tmp_path / "junk.png") is None
+
+
+def test_a_dangling_symlink_is_named_as_one(tmp_path):
+    """Issue 30: a dangling symbolic link was reported as a missing file (or, in a folder, skipped)."""
+    from prjax.data.io import read_rgb
+    from prjax.paths import not_found
+
+    link = tmp_path / "a.png"
+    link.symlink_to(tmp_path / "moved" / "a.png")
+    msg = f"file {link} is a dangling symbolic link to {tmp_path / 'moved' / 'a.png'} (that target does not exist)"
+    assert not_found(link) == msg and not_found(tmp_path / "b.png") == f"file not found: {tmp_path / 'b.png'}"
+    with pytest.raises(DataError) as e:
+        read_rgb(link)
+    assert str(e.value) == msg
+    _recording(tmp_path / "rec", n=3)
+    gt = tmp_path / "rec" / "gt" / "00001.png"
+    gt.unlink()
+    gt.symlink_to(tmp_path / "gone.png")
+    with pytest.raises(DataError, match=f"file {gt} is a dangling symbolic link to {tmp_path / 'gone.png'}"):
+        FolderDataset(tmp_path / "rec", depth_scale=1000.0, sparse="uniform")

@@ -581,3 +581,50 @@ def test_holdout_scores_on_held_out_points(tiny_workdir, tmp_path, capsys):
     assert code == 2 and "drop --gt" in err
     code, _, err = run_main(args[:-4] + ["--holdout", "1.5", "--out", tmp_path / "d"], capsys)
     assert code == 2 and "--holdout must be a fraction in (0, 1)" in err
+
+
+def test_a_full_disk_leaves_no_truncated_frame_file_nor_temporary(tiny_workdir, tmp_path, capsys, monkeypatch):
+    """Issue 30: the disk fills up while frame f1's PNG is written (half of it on disk) and then while
+    predictions.json is rewritten: one error line, and in --out neither a truncated f1.png nor a temporary file."""
+    import errno
+
+    from prjax import viz
+
+    root = small_frames(tmp_path / "in")
+    real = viz._write_png
+    calls = []
+
+    def full_disk(p, a, text):
+        calls.append(p.name)
+        if len(calls) == 3:                    # f0.png, f0_panel.png, then f1.png: half written, disk full
+            p.write_bytes(b"\x89PNG\r\n\x1a\n half")
+            raise OSError(errno.ENOSPC, "No space left on device", str(p))
+        return real(p, a, text)
+
+    monkeypatch.setattr(viz, "_write_png", full_disk)
+    out = tmp_path / "o"
+    code, _, err = run_main(["--checkpoint", tiny_workdir, "--rgb", root / "rgb", "--sparse", root / "sparse",
+                             "--out", out], capsys)
+    assert code == 2 and err.count("\n") == 1 and "No space left on device" in err, err
+    assert calls[2] == "f1.tmp.png"
+    assert sorted(p.name for p in out.iterdir()) == ["f0.npy", "f0.png", "f0_panel.png", "predictions.json"]
+    assert [f["name"] for f in json.loads((out / "predictions.json").read_text())["frames"]] == ["f0"]
+
+
+def test_write_text_atomic_leaves_no_temporary_on_failure(tmp_path, monkeypatch):
+    import pathlib
+
+    from prjax.paths import write_text_atomic
+
+    target = tmp_path / "predictions.json"
+    target.write_text("earlier")
+
+    def full(self, text, *a, **k):
+        open(self, "w").close()                # a 0-byte temporary, then the disk is full
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(pathlib.Path, "write_text", full)
+    with pytest.raises(OSError):
+        write_text_atomic(target, "{}")
+    monkeypatch.undo()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["predictions.json"] and target.read_text() == "earlier"

@@ -757,3 +757,21 @@ def test_save_errors_are_not_cut_and_name_only_unfinished_steps(tmp_path):
     finally:
         c._pending = []
         c.close()
+
+
+def test_resuming_with_a_changed_init_from_says_it_is_ignored(tiny_workdir, tmp_path, capsys):
+    """Issue 30: init_from only starts a run; a resume with a new one says in one line that it is ignored."""
+    import shutil
+
+    from conftest import tiny_config
+
+    wd = tmp_path / "run"
+    shutil.copytree(tiny_workdir, wd, ignore=shutil.ignore_patterns("train.lock"))
+    cfg = tiny_config()
+    cfg.init_from = str(tiny_workdir)
+    summary = train_lib.train_and_evaluate(cfg, str(wd))
+    assert summary["resumed_from"] == 2
+    out = capsys.readouterr().out
+    lines = [ln for ln in out.splitlines() if "is ignored" in ln]
+    assert lines == [f"note: init_from={str(tiny_workdir)!r} is ignored: this run resumes from its own checkpoint 2 "
+                     "(init_from only starts a new run; it was ''); use a new --workdir to start from it"], out

@@ -64,7 +64,7 @@ from prjax.data.io import (IMAGE_EXTS, check_same_size, color_jitter, crop_intri
                            resize_frame, scale_rotate_crop, working_size)
 from prjax.data.sparse import PATTERNS, draw_training_sparse, eval_rng, lidar_sparse, pattern_sparse
 from prjax.errors import DataError
-from prjax.paths import absolute
+from prjax.paths import absolute, is_dangling, not_found
 
 RGB_DIRS = ("image", "rgb")
 SPARSE_DIRS = ("sparse", "velodyne_raw")
@@ -82,6 +82,16 @@ def frame_key(stem: str) -> str:
     return stem
 
 
+def list_files(folder, exts) -> list[pathlib.Path]:
+    """The files of ``folder`` whose suffix is one of ``exts``, sorted; a dangling symbolic link among them is a
+    DataError naming its target (skipping it would lose a frame without a word)."""
+    found = sorted(p for p in pathlib.Path(folder).iterdir() if p.suffix.lower() in exts)
+    for p in found:
+        if is_dangling(p):
+            raise DataError(not_found(p))
+    return [p for p in found if p.is_file()]
+
+
 class DepthFiles:
     """The depth files (.png / .npy) of one folder, found by an image's stem (see the module docstring)."""
 
@@ -89,10 +99,9 @@ class DepthFiles:
         self.folder = pathlib.Path(folder)
         self.by_stem: dict[str, list[pathlib.Path]] = {}
         self.by_key: dict[str, list[pathlib.Path]] = {}
-        for f in sorted(self.folder.iterdir()):
-            if f.suffix.lower() in DEPTH_EXTS and f.is_file():
-                self.by_stem.setdefault(f.stem, []).append(f)
-                self.by_key.setdefault(frame_key(f.stem), []).append(f)
+        for f in list_files(self.folder, DEPTH_EXTS):
+            self.by_stem.setdefault(f.stem, []).append(f)
+            self.by_key.setdefault(frame_key(f.stem), []).append(f)
 
     def find(self, stem: str) -> pathlib.Path | None:
         """The one depth file of the frame ``stem`` (None when there is none; DataError when two)."""
@@ -281,7 +290,7 @@ class FolderDataset:
                  scale_flag: str = units.DEFAULT_FLAG):
         self.root = absolute(path)
         if not self.root.is_dir():
-            raise DataError(f"folder not found: {self.root}")
+            raise DataError(not_found(self.root, "folder"))
         if sparse not in SPARSE_SOURCES:
             raise DataError(f"sparse input {sparse!r}: expected one of {SPARSE_SOURCES}")
         if not (depth_scale > 0 and np.isfinite(depth_scale)):
@@ -298,7 +307,7 @@ class FolderDataset:
         self.draw = sparse_dir is None
         k_dir = self.root / "intrinsics" if (self.root / "intrinsics").is_dir() else None
         k_all = next((self.root / n for n in ("K.txt", "intrinsics.txt") if (self.root / n).is_file()), None)
-        images = sorted(p for p in rgb_dir.iterdir() if p.suffix.lower() in IMAGE_EXTS and p.is_file())
+        images = list_files(rgb_dir, IMAGE_EXTS)
         if not images:
             raise DataError(f"empty folder: no images ({'/'.join(IMAGE_EXTS)}) in {rgb_dir}")
         stems = [p.stem for p in images]

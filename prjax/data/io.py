@@ -15,7 +15,7 @@ import cv2
 import numpy as np
 
 from prjax.errors import DataError
-from prjax.paths import absolute
+from prjax.paths import absolute, not_found
 
 # OpenCV's own threads fight with the pipeline's worker threads; one each.
 cv2.setNumThreads(1)
@@ -37,7 +37,7 @@ NPY_DEPTH_DTYPES = "float16/32/64 or (u)int8-64"
 def _require_file(path: PathLike) -> pathlib.Path:
     p = absolute(path)
     if not p.is_file():
-        raise DataError(f"file not found: {p}")
+        raise DataError(not_found(p))
     return p
 
 

@@ -41,7 +41,7 @@ import numpy as np
 from prjax.data.io import (check_metres, check_same_size, color_jitter, flip_intrinsics, make_sample,
                            scale_intrinsics, scale_rotate_crop)
 from prjax.errors import DataError
-from prjax.paths import absolute
+from prjax.paths import absolute, not_found
 from prjax.data.sparse import eval_rng, uniform_sparse
 
 # NYU Depth V2 Kinect colour camera, 640x480 (MANIFEST; NYU toolbox values).
@@ -52,7 +52,7 @@ def read_nyu_h5(path) -> tuple[np.ndarray, np.ndarray]:
     """(rgb (H, W, 3) uint8, depth (H, W) float32 m) from one sparse-to-dense h5 file."""
     p = absolute(path)
     if not p.is_file():
-        raise DataError(f"file not found: {p}")
+        raise DataError(not_found(p))
     try:
         with h5py.File(p, "r") as f:
             missing = [k for k in ("rgb", "depth") if k not in f]

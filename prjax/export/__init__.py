@@ -165,10 +165,11 @@ def is_export(path) -> bool:
         return False
 
 
-def check_out_file(path, overwrite: bool = False) -> pathlib.Path:
+def check_out_file(path, overwrite: bool = False, suffix: str = ".jaxexport") -> pathlib.Path:
     """``--out`` as an absolute path the export may be written to, else a :class:`UsageError`: a folder, a
     path under a regular file, or an existing file that is not an earlier prjax export (replaced only with
-    ``overwrite``; the rule of predict's output folder: prjax replaces its own files, nobody else's)."""
+    ``overwrite``; the rule of predict's output folder: prjax replaces its own files, nobody else's). ``suffix``:
+    the format's file name ending, in the name suggested for a folder (``.jaxexport``, ``.onnx``)."""
     p = absolute(path)
     for parent in p.parents:
         if parent.exists():
@@ -176,7 +177,7 @@ def check_out_file(path, overwrite: bool = False) -> pathlib.Path:
                 raise UsageError(f"--out {p}: {parent} is a file, not a directory")
             break
     if p.is_dir():
-        raise UsageError(f"--out {p} is a folder: give the export's file name, e.g. {p / 'model.jaxexport'}")
+        raise UsageError(f"--out {p} is a folder: give the export's file name, e.g. {p / ('model' + suffix)}")
     if p.exists() and not overwrite and not is_export(p):
         raise UsageError(f"--out {p} exists and is not a prjax export: pass --overwrite to replace it, or "
                          "choose another name")
@@ -492,7 +493,7 @@ def save_onnx(path, proto, overwrite: bool = False) -> pathlib.Path:
     write leaves no partial file, an earlier file at ``path`` stays as it was); ``path`` as in
     :func:`check_out_file`."""
     _, onnx = _onnx_packages()
-    p = check_out_file(path, overwrite)
+    p = check_out_file(path, overwrite, ".onnx")
     tmp = p.with_name(p.name + ".tmp")
     done = False
     try:

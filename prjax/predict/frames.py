@@ -12,16 +12,16 @@ import sys
 import numpy as np
 
 from prjax.data import units
-from prjax.data.folder import DepthFiles, load_frame
+from prjax.data.folder import DepthFiles, list_files, load_frame
 from prjax.data.io import IMAGE_EXTS
 from prjax.errors import DataError, UsageError
-from prjax.paths import absolute
+from prjax.paths import absolute, not_found
 
 __all__ = ["check_depth_scale", "check_min_confidence", "load_user_frame", "load_user_frames", "match_frames"]
 
 
 def _list(folder: pathlib.Path, exts) -> list[pathlib.Path]:
-    return sorted(p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in exts)
+    return list_files(folder, exts)
 
 
 def match_frames(rgb, sparse, gt=None) -> list[tuple[pathlib.Path, pathlib.Path, pathlib.Path | None]]:
@@ -31,7 +31,7 @@ def match_frames(rgb, sparse, gt=None) -> list[tuple[pathlib.Path, pathlib.Path,
     gt = None if gt is None else absolute(gt)
     for what, p in (("--rgb", rgb), ("--sparse", sparse), ("--gt", gt)):
         if p is not None and not p.exists():
-            raise DataError(f"{what}: file or folder not found: {p}")
+            raise DataError(f"{what}: {not_found(p, 'file or folder')}")
     if rgb.is_file():
         if not sparse.is_file():
             raise DataError(f"--rgb is a file, so --sparse must be a file too (got folder {sparse})")

@@ -18,7 +18,7 @@ from prjax.data.pipeline import Holdout
 from prjax.data.sparse import holdout_unscored
 from prjax.errors import DataError, Interrupted, OutputError, StopSignals, UsageError
 from prjax.model import inference_fn
-from prjax.paths import absolute
+from prjax.paths import absolute, atomic_path
 from prjax.predict.frames import check_min_confidence, load_user_frames
 from prjax.predict.outdir import PNG_MARK, PREDICTIONS_FILE, check_out_dir, finished_earlier, output_names, write_json
 
@@ -161,10 +161,12 @@ def _predict_frame(ck, fn, seen, frame, s, st, name, out, begin, *, is_pr, kitti
         png_depth = np.where(keep, depth, np.float32(0))
         rec["kept_fraction"] = float(keep.mean())
     begin(f"{name}.png")
-    viz.save_depth_png16(out / f"{name}.png", png_depth, text=PNG_MARK)
+    with atomic_path(out / f"{name}.png") as tmp:     # a full disk leaves no truncated file (nor the temporary)
+        viz.save_depth_png16(tmp, png_depth, text=PNG_MARK)
     if not kitti_submission:
         begin(f"{name}.npy")
-        np.save(out / f"{name}.npy", depth)
+        with atomic_path(out / f"{name}.npy") as tmp:
+            np.save(tmp, depth)
         gt = s["gt"][..., 0] if gt_path is not None or holdout else None
         if gt is not None:
             _score(rec, s, depth, gt, keep, gt_path, holdout)
@@ -176,7 +178,8 @@ def _predict_frame(ck, fn, seen, frame, s, st, name, out, begin, *, is_pr, kitti
                 gt=gt, num_planes=int(ck.config.model.num_planes) if is_pr else None,
                 planes=np.asarray(res["planes"][0]) if is_pr else None)
             begin(f"{name}_panel.png")
-            viz.save_png(out / f"{name}_panel.png", panel, text=PNG_MARK)
+            with atomic_path(out / f"{name}_panel.png") as tmp:
+                viz.save_png(tmp, panel, text=PNG_MARK)
     say(_frame_line(rec, name, min_confidence, holdout))
     return rec
 

@@ -50,7 +50,7 @@ def build_parser():
 
 
 def _main(args, overrides) -> int:
-    check_out_file(args.out, args.overwrite)                # before the network is loaded
+    check_out_file(args.out, args.overwrite, "." + args.format)    # before the network is loaded
     ck = cli.load_network(args, overrides)
     if args.format == "onnx":
         if args.platforms:

@@ -136,6 +136,10 @@ class RunSetup:
                          f"(epoch {self.start_step // self.steps_per_epoch})")
                 if changes and self.primary:
                     ckpt_lib.record_config_changes(workdir, self.start_step, changes)
+                if "init_from" in changes:
+                    self.say(f"note: init_from={changes['init_from'][1]!r} is ignored: this run resumes from its own "
+                             f"checkpoint {self.start_step} (init_from only starts a new run; it was "
+                             f"{changes['init_from'][0]!r}); use a new --workdir to start from it")
             else:
                 self.say(f"no readable checkpoint in {workdir}/checkpoints; starting from scratch")
         if self.resumed_from is None and config.init_from:
