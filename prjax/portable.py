@@ -1,4 +1,4 @@
-"""Export-only formulations: the switch that selects them (used by the ONNX export, prjax/export.py).
+"""Export-only formulations: the switch that selects them (used by the ONNX export, prjax/export/).
 
 A few of prjax's ops are written the way XLA runs them fastest, with primitives that ONNX and its
 converter do not have (or have in a form ONNX Runtime rejects). Inside :func:`portable` the functions

@@ -1,4 +1,4 @@
-"""prjax/export.py: jax.export round trip (symbolic batch, weights as an argument), reloaded in a
+"""prjax/export/jax_format.py: jax.export round trip (symbolic batch, weights as an argument), reloaded in a
 fresh process without the model code, equal to model.apply; CLI errors.
 
 Compile budget: the reference is the session's cached 32x48 batch-1 forward pass

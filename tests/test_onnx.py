@@ -1,4 +1,4 @@
-"""ONNX export (prjax/export.py, --format onnx): the export-only formulations compute the same values
+"""ONNX export (prjax/export/, --format onnx): the export-only formulations compute the same values
 (prjax/portable.py), the flattened graph is the same function, ONNX Runtime runs the exported file on the
 shared real NYU and KITTI frames and agrees with prjax's own inference (the function predict uses), depth
 stays > 0, a batch of 2 works, frames of another size are refused, and an op the converter lacks is named

@@ -116,3 +116,37 @@ def test_pyproject_lists_every_package():
     found = {".".join(p.parent.relative_to(repo).parts) for p in (repo / "prjax").rglob("__init__.py")}
     assert set(cfg["packages"]) == found | {"prjax.pretrained"}
     assert cfg["package-dir"] == {"prjax.pretrained": "pretrained"}
+
+
+def test_no_submodule_imports_its_own_package():
+    """docs/design.md: a package's __init__ re-exports its modules' names; a module of such a package importing a
+    name from the package itself (``from prjax.export import ...`` in prjax/export/host.py) would run back up."""
+    bad = {}
+    for init in PKG.rglob("*/__init__.py"):            # the sub-packages (prjax itself is no re-exporter)
+        package = ".".join(("prjax",) + init.parent.relative_to(PKG).parts)
+        if not any(m.startswith(package + ".") for m in _imports(init)):
+            continue                                    # defines its own names (prjax.data's batch keys)
+        for p in init.parent.glob("*.py"):
+            if p.name in ("__init__.py", "__main__.py"):
+                continue
+            tree = ast.parse(p.read_text())
+            modules = {q.stem for q in init.parent.iterdir() if q.suffix == ".py" or (q / "__init__.py").is_file()}
+            hits = [n.lineno for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.module == package
+                    and any(a.name not in modules for a in n.names)]       # a sibling module is fine, a name not
+            if hits:
+                bad[str(p.relative_to(PKG))] = hits
+    assert not bad, bad
+
+
+def test_the_export_package_is_split_by_job():
+    """Issue 29, item 3 (export): prjax/export/__init__.py only re-exports the names of its modules (no code of
+    its own), and no module there is over 800 lines."""
+    init = PKG / "export" / "__init__.py"
+    tree = ast.parse(init.read_text())
+    assert all(isinstance(n, (ast.Expr, ast.ImportFrom, ast.Assign)) for n in tree.body)
+    assert {n.targets[0].id for n in tree.body if isinstance(n, ast.Assign)} == {"__all__"}
+    for p in (PKG / "export").glob("*.py"):
+        assert len(p.read_text().splitlines()) <= 800, p
+    import prjax.export as ex
+
+    assert all(hasattr(ex, name) for name in ex.__all__)
