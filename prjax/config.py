@@ -35,7 +35,7 @@ from prjax.errors import ConfigError
 from prjax.losses import RESIDUAL_FROM_DEPTH, RESIDUAL_TARGETS
 from prjax.model import MODELS, PRIOR_FILLS
 from prjax.prior import PRIORS
-from prjax.paths import absolute
+from prjax.paths import absolute, not_found
 
 CONFIG_DIR = pathlib.Path(__file__).resolve().parents[1] / "configs"
 
@@ -48,7 +48,7 @@ def load_config_module(path) -> types.ModuleType:
     """Import a config file (``configs/*.py`` or a user's) as a module."""
     p = absolute(path)
     if not p.is_file():
-        raise ConfigError(f"config file not found: {p}")
+        raise ConfigError(not_found(p, "config file"))
     spec = importlib.util.spec_from_file_location(f"prjax_cfg_{p.stem}", p)
     mod = importlib.util.module_from_spec(spec)
     try:
@@ -252,6 +252,25 @@ def _closest(key: str, cfg) -> str:
     return f"; did you mean {' or '.join(close)}?" if close else ""
 
 
+def check_inference_overrides(overrides: Sequence[str], allowed: Sequence[str]) -> None:
+    """A :class:`ConfigError` line for the first ``model.*`` override outside ``allowed`` (the model fields an
+    inference command may change; the checkpoint fixes the others): a field that does not exist gets a "did you
+    mean" (the allowed fields first), and the line names the fields that can be overridden."""
+    can = ", ".join(f"model.{f}" for f in allowed)
+    for item in overrides:
+        key = item.partition("=")[0]
+        field = key[len("model."):] if key.startswith("model.") else None
+        if field is None or field in allowed:
+            continue
+        if field not in base_config().model:
+            close = difflib.get_close_matches(field, list(allowed), n=1, cutoff=0.6)
+            hint = f"; did you mean model.{close[0]}?" if close else _closest(key, base_config())
+            raise ConfigError(f"unknown config field {key!r} (in --config.{item}){hint} (of model.*, only {can} "
+                              "can be overridden: the checkpoint fixes the rest)")
+        raise ConfigError(f"--config.{key}: the model settings come from the checkpoint's saved config and cannot "
+                          f"be overridden (of model.*, only {can} can)")
+
+
 def apply_overrides(cfg, overrides: Sequence[str]):
     """Apply ``field.sub=value`` overrides (from ``--config.field.sub=value``) to ``cfg`` in place.
 
@@ -282,6 +301,31 @@ def apply_overrides(cfg, overrides: Sequence[str]):
 
 
 # ============================================================================ validation
+def trained_working_size(config) -> tuple[int, str | None]:
+    """The long side a run trains its frames at (``data.resize_long_side``, else with mixing
+    ``data.mix_resize_long_side``) and the field that sets it; (0, None) for frames at their own size."""
+    d = config.data
+    if int(d.get("resize_long_side", 0) or 0) > 0:
+        return int(d.resize_long_side), "data.resize_long_side"
+    if float(d.get("mix_fraction", 0.0) or 0.0) > 0 and int(d.get("mix_resize_long_side", 0) or 0) > 0:
+        return int(d.mix_resize_long_side), "data.mix_resize_long_side"
+    return 0, None
+
+
+def run_config(config) -> tuple[ml_collections.ConfigDict, str | None]:
+    """(the config a training run saves as its ``config.json``, a one-line note or None). A run trained at a
+    working size (:func:`trained_working_size`) predicts at it: its saved ``model.inference_max_side`` is that
+    size (unless set), so evaluate, predict, ship and export run larger frames at the size the network learned."""
+    side, field = trained_working_size(config)
+    if not side or int(config.model.get("inference_max_side", 0) or 0):
+        return config, None
+    saved = config_from_dict(config_to_dict(config))
+    saved.model.inference_max_side = side
+    return saved, (f"note: config.json saves model.inference_max_side={side} ({field}={side}, the size this run "
+                   "trains at): evaluate, predict, ship and export run larger frames at that size (pass "
+                   "--config.model.inference_max_side=0 there for the full size)")
+
+
 def validate_config(config: ml_collections.ConfigDict, *, num_devices: int | None = None,
                     num_processes: int | None = None) -> None:
     """Raise :class:`ConfigError` naming the field(s) of every config error, before anything compiles.
@@ -332,7 +376,8 @@ def _check_model(config, need) -> None:
          f"model.prior_fill={m.prior_fill!r} feeds the prior branch: it needs model.prior='pyramid'")
     need(not m.inference_max_side,
          f"model.inference_max_side={m.inference_max_side}: an inference-time setting (evaluate / predict); "
-         "training runs at the frame size (data.resize_long_side resizes folder frames)")
+         "training runs at the frame size: set data.resize_long_side (folder frames) and the run saves it as "
+         "its model.inference_max_side")
     need(config.loss.residual_from_depth in RESIDUAL_FROM_DEPTH,
          f"loss.residual_from_depth={config.loss.residual_from_depth!r}: expected one of {RESIDUAL_FROM_DEPTH}")
     need(config.loss.residual_target in RESIDUAL_TARGETS,
@@ -367,6 +412,9 @@ def _check_data(d, need) -> None:
     need(not d.mix_holdout_fraction or d.mix_fraction,
          f"data.mix_holdout_fraction={d.mix_holdout_fraction} applies to the mixed-in folder: it needs "
          "data.mix_fraction > 0")
+    need(not d.mix_path or d.mix_fraction > 0,
+         f"data.mix_path={d.mix_path!r} without data.mix_fraction (0: no mixing): set the share of every epoch "
+         "its frames take, e.g. --config.data.mix_fraction=0.5, or leave data.mix_path empty")
     need(not d.mix_fraction or (d.mix_path and os.path.isdir(os.path.expanduser(d.mix_path))),
          f"data.mix_fraction={d.mix_fraction} needs data.mix_path, an existing folder (got {d.mix_path!r})")
     need(all(isinstance(x, str) for x in tuple(d.train_frames) + tuple(d.val_frames)),

@@ -463,7 +463,8 @@ def test_sparse_points_beyond_the_models_range_are_reported_and_kept(tiny_workdi
 
 
 @pytest.mark.slow
-def test_an_interrupted_predict_keeps_its_records_and_continues(tiny_workdir, tmp_path, capsys, monkeypatch):
+def test_an_interrupted_predict_keeps_its_records_and_continues(tiny_workdir, tmp_path, capsys, monkeypatch,
+                                                               sigint_default):
     """Issue 22, item 5: SIGTERM / SIGINT after frame k of n left predictions.json with "frames": [] and every
     planned file. The frame being predicted is finished, predictions.json lists exactly the frames and files
     written, the same command continues with the missing frames, and a second signal (stop at once) leaves
@@ -534,6 +535,23 @@ def test_an_interrupted_predict_keeps_its_records_and_continues(tiny_workdir, tm
     assert run_main(argv, capsys)[0] == 0 and calls == ["f0", "f1", "f2", "f3"]
 
 
+@pytest.mark.parametrize("n,reason", [
+    (2, "not scored: --holdout 0.2 of its 2 sparse points is 0.4, which rounds to no held-out point"),
+    (1, "not scored: 1 sparse point, and at least one must stay in the input (nothing to hold out)")])
+def test_a_holdout_frame_with_too_few_points_says_it_was_not_scored(n, reason):
+    """Issue 30: predict's record and frame line of a frame --holdout 0.2 could hold no point out of."""
+    from prjax.data.pipeline import Holdout
+
+    sp = np.zeros((8, 8, 1), np.float32)
+    sp.flat[:n] = 2.0
+    s = Holdout(None, 0.2).apply({"sparse": sp, "gt": np.zeros_like(sp), "rgb": np.zeros((8, 8, 3))}, 0)
+    assert not (s["gt"] > 0).any()
+    rec = {"width": 8, "height": 8, "sparse_points": n, "seconds": 0.01}
+    predict_run._score(rec, s, np.ones((8, 8), np.float32), s["gt"][..., 0], None, None, 0.2)
+    assert rec["not_scored"] == reason and "rmse" not in rec
+    assert predict_run._frame_line(rec, "f0", None, 0.2) == f"f0: 8x8, {n} sparse points, 10 ms, {reason}"
+
+
 def test_holdout_scores_on_held_out_points(tiny_workdir, tmp_path, capsys):
     """--holdout F (no ground truth): a seeded F of each frame's points is the ground truth, the rest the input;
     the network and the baselines are scored on those points, the same ones in every run."""
@@ -563,3 +581,50 @@ def test_holdout_scores_on_held_out_points(tiny_workdir, tmp_path, capsys):
     assert code == 2 and "drop --gt" in err
     code, _, err = run_main(args[:-4] + ["--holdout", "1.5", "--out", tmp_path / "d"], capsys)
     assert code == 2 and "--holdout must be a fraction in (0, 1)" in err
+
+
+def test_a_full_disk_leaves_no_truncated_frame_file_nor_temporary(tiny_workdir, tmp_path, capsys, monkeypatch):
+    """Issue 30: the disk fills up while frame f1's PNG is written (half of it on disk) and then while
+    predictions.json is rewritten: one error line, and in --out neither a truncated f1.png nor a temporary file."""
+    import errno
+
+    from prjax import viz
+
+    root = small_frames(tmp_path / "in")
+    real = viz._write_png
+    calls = []
+
+    def full_disk(p, a, text):
+        calls.append(p.name)
+        if len(calls) == 3:                    # f0.png, f0_panel.png, then f1.png: half written, disk full
+            p.write_bytes(b"\x89PNG\r\n\x1a\n half")
+            raise OSError(errno.ENOSPC, "No space left on device", str(p))
+        return real(p, a, text)
+
+    monkeypatch.setattr(viz, "_write_png", full_disk)
+    out = tmp_path / "o"
+    code, _, err = run_main(["--checkpoint", tiny_workdir, "--rgb", root / "rgb", "--sparse", root / "sparse",
+                             "--out", out], capsys)
+    assert code == 2 and err.count("\n") == 1 and "No space left on device" in err, err
+    assert calls[2] == "f1.tmp.png"
+    assert sorted(p.name for p in out.iterdir()) == ["f0.npy", "f0.png", "f0_panel.png", "predictions.json"]
+    assert [f["name"] for f in json.loads((out / "predictions.json").read_text())["frames"]] == ["f0"]
+
+
+def test_write_text_atomic_leaves_no_temporary_on_failure(tmp_path, monkeypatch):
+    import pathlib
+
+    from prjax.paths import write_text_atomic
+
+    target = tmp_path / "predictions.json"
+    target.write_text("earlier")
+
+    def full(self, text, *a, **k):
+        open(self, "w").close()                # a 0-byte temporary, then the disk is full
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(pathlib.Path, "write_text", full)
+    with pytest.raises(OSError):
+        write_text_atomic(target, "{}")
+    monkeypatch.undo()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["predictions.json"] and target.read_text() == "earlier"

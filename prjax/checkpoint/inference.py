@@ -15,7 +15,8 @@ from prjax.checkpoint.integrity import check_tree, verify_checksum, with_checksu
 from prjax.checkpoint.layout import CONFIG_FILE, load_config_dict, resolve_checkpoint, save_config
 from prjax.checkpoint.reports import _cause, _quiet_failed_reads
 from prjax.checkpoint.schema import COMPATIBLE_MODEL_FIELDS, MODEL_KEY, model_differences, model_settings
-from prjax.config import apply_overrides, config_from_dict, config_to_dict, load_config_file
+from prjax.config import (apply_overrides, check_inference_overrides, config_from_dict, config_to_dict,
+                          load_config_file)
 from prjax.errors import CheckpointError, ConfigError, OutputError
 from prjax.paths import absolute
 
@@ -161,11 +162,7 @@ def load_for_inference(checkpoint, config_path=None, overrides: Sequence[str] = 
     if config_path:
         return load_checkpoint(checkpoint, apply_overrides(load_config_file(absolute(config_path)), overrides),
                                which)
-    fixed = [o for o in overrides if o.startswith("model.")
-             and o.split("=")[0][len("model."):] not in COMPATIBLE_MODEL_FIELDS]
-    if fixed:
-        raise ConfigError(f"--config.{fixed[0].split('=')[0]}: the model settings come from the checkpoint's "
-                          "saved config and cannot be overridden")
+    check_inference_overrides(overrides, COMPATIBLE_MODEL_FIELDS)
     ck = load_checkpoint(checkpoint, None, which)
     if overrides:
         apply_overrides(ck.config, overrides)

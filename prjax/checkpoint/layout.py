@@ -8,7 +8,7 @@ import pathlib
 
 from prjax.config import config_to_dict
 from prjax.errors import CheckpointError, OutputError
-from prjax.paths import absolute, write_text_atomic
+from prjax.paths import absolute, not_found, write_text_atomic
 
 CONFIG_FILE = "config.json"
 STEP_FOLDERS = ("checkpoints", "best")
@@ -80,7 +80,7 @@ def resolve_checkpoint(path, which: str = "best") -> tuple[pathlib.Path, pathlib
     if not p.exists():
         shipped = _shipped(path)
         if shipped is None:
-            raise CheckpointError(f"checkpoint not found: {p}" + (
+            raise CheckpointError(not_found(p, "checkpoint") + (
                 f" (shipped models: {', '.join(pretrained_names())})" if pretrained_names() else ""))
         p = shipped
 

@@ -74,11 +74,11 @@ import numpy as np
 
 from prjax.data import units
 from prjax.data.io import (IMAGE_EXTS, check_same_size, color_jitter, crop_intrinsics, crop_offsets, flip_intrinsics,
-                           make_sample, read_depth, read_depth_counted, read_intrinsics_txt, read_rgb, resize_frame,
-                           scale_rotate_crop, working_size)
+                           image_size, make_sample, read_depth, read_depth_counted, read_intrinsics_txt, read_rgb,
+                           resize_frame, scale_rotate_crop, working_size)
 from prjax.data.sparse import PATTERNS, draw_training_sparse, eval_rng, lidar_sparse, pattern_sparse
 from prjax.errors import DataError
-from prjax.paths import absolute
+from prjax.paths import absolute, is_dangling, not_found
 
 RGB_DIRS = ("image", "rgb")
 SPARSE_DIRS = ("sparse", "velodyne_raw")
@@ -96,6 +96,16 @@ def frame_key(stem: str) -> str:
     return stem
 
 
+def list_files(folder, exts) -> list[pathlib.Path]:
+    """The files of ``folder`` whose suffix is one of ``exts``, sorted; a dangling symbolic link among them is a
+    DataError naming its target (skipping it would lose a frame without a word)."""
+    found = sorted(p for p in pathlib.Path(folder).iterdir() if p.suffix.lower() in exts)
+    for p in found:
+        if is_dangling(p):
+            raise DataError(not_found(p))
+    return [p for p in found if p.is_file()]
+
+
 class DepthFiles:
     """The depth files (.png / .npy) of one folder, found by an image's stem (see the module docstring)."""
 
@@ -103,10 +113,9 @@ class DepthFiles:
         self.folder = pathlib.Path(folder)
         self.by_stem: dict[str, list[pathlib.Path]] = {}
         self.by_key: dict[str, list[pathlib.Path]] = {}
-        for f in sorted(self.folder.iterdir()):
-            if f.suffix.lower() in DEPTH_EXTS and f.is_file():
-                self.by_stem.setdefault(f.stem, []).append(f)
-                self.by_key.setdefault(frame_key(f.stem), []).append(f)
+        for f in list_files(self.folder, DEPTH_EXTS):
+            self.by_stem.setdefault(f.stem, []).append(f)
+            self.by_key.setdefault(frame_key(f.stem), []).append(f)
 
     def find(self, stem: str) -> pathlib.Path | None:
         """The one depth file of the frame ``stem`` (None when there is none; DataError when two)."""
@@ -135,11 +144,12 @@ def _crop(sample_parts, height, width, crop, name):
 
 def load_frame(rgb_path, sparse_path, gt_path=None, depth_scale: float = 256.0, K=None,
                height: int | None = None, width: int | None = None, crop: str = "center",
-               name: str | None = None, stats: dict | None = None) -> dict:
+               name: str | None = None, stats: dict | None = None, scale_flag: str = units.DEFAULT_FLAG) -> dict:
     """One Sample from files: RGB image, sparse depth (16-bit PNG / depth_scale or .npy metres),
     optional ground truth, optional K (3x3 array or a path to a 9-number text file).
 
-    The depth maps pass the unit checks of :func:`prjax.data.units.check_frame` (DataError).
+    The depth maps pass the unit checks of :func:`prjax.data.units.check_frame` (DataError; its advice names
+    ``scale_flag``, the option of the command that sets ``depth_scale``).
     ``stats``, when given, receives ``sparse_nonfinite`` / ``gt_nonfinite`` (NaN / inf pixels
     of a .npy, read as 0) and ``units`` (:func:`prjax.data.units.frame_evidence`, None = fine).
     """
@@ -150,9 +160,9 @@ def load_frame(rgb_path, sparse_path, gt_path=None, depth_scale: float = 256.0, 
     if gt_path is not None:
         gt, gt_nonfinite = read_depth_counted(gt_path, depth_scale)
         check_same_size(rgb, gt, "ground truth", gt_path)
-        units.check_frame(sparse, gt, sparse_path=sparse_path, gt_path=gt_path, scale=depth_scale)
+        units.check_frame(sparse, gt, sparse_path=sparse_path, gt_path=gt_path, scale=depth_scale, flag=scale_flag)
     else:
-        units.check_frame(sparse, None, sparse_path=sparse_path, scale=depth_scale)
+        units.check_frame(sparse, None, sparse_path=sparse_path, scale=depth_scale, flag=scale_flag)
         gt = np.zeros_like(sparse)
     if stats is not None:
         stats.update(sparse_nonfinite=sparse_nonfinite, gt_nonfinite=gt_nonfinite,
@@ -212,7 +222,8 @@ def select_frames(stems, spec, what: str = "frames") -> set:
     return chosen
 
 
-def check_units(frames, depth_scale: float = 256.0, max_frames: int = UNIT_CHECK_FRAMES) -> None:
+def check_units(frames, depth_scale: float = 256.0, max_frames: int = UNIT_CHECK_FRAMES,
+                scale_flag: str = units.DEFAULT_FLAG) -> None:
     """Read up to ``max_frames`` (rgb, sparse, gt) triples spread over ``frames`` and apply the unit
     rules of :mod:`prjax.data.units`: DataError when one frame is clearly wrong, one warning line
     on stderr when some look like millimetres read with a smaller scale (``sparse`` None: the
@@ -225,13 +236,50 @@ def check_units(frames, depth_scale: float = 256.0, max_frames: int = UNIT_CHECK
         rgb, sp, gt = frames[i][:3]
         if sp is None:
             depth = read_depth(gt, depth_scale)
-            units.check_frame(None, depth, sparse_path=None, gt_path=gt, scale=depth_scale)
+            units.check_frame(None, depth, sparse_path=None, gt_path=gt, scale=depth_scale, flag=scale_flag)
             evidence.append(units.frame_evidence(depth, gt, depth_scale))
             continue
         st: dict = {}
-        load_frame(rgb, sp, gt, depth_scale, K=np.eye(3), stats=st)
+        load_frame(rgb, sp, gt, depth_scale, K=np.eye(3), stats=st, scale_flag=scale_flag)
         evidence.append(st["units"])
-    units.warn_units(evidence, depth_scale, what="depth" if frames[idx[0]][1] is None else "sparse depth")
+    units.warn_units(evidence, depth_scale, what="depth" if frames[idx[0]][1] is None else "sparse depth",
+                     flag=scale_flag)
+
+
+def _match_files(images, sparse_dir, gt_dir, k_dir, k_all) -> list[tuple]:
+    """(image, sparse or None, gt or None, K file or None) per image, matched by stem; DataError for a missing one."""
+    sparse_files = DepthFiles(sparse_dir) if sparse_dir is not None else None
+    gt_files = DepthFiles(gt_dir) if gt_dir is not None else None
+    frames = []
+    for img in images:
+        sp = None
+        if sparse_files is not None:
+            sp = sparse_files.find(img.stem)
+            if sp is None:
+                raise DataError(f"no sparse depth for {img.name}: expected {sparse_dir / (img.stem + '.png')} or .npy")
+        gt = None
+        if gt_files is not None:
+            gt = gt_files.find(img.stem)
+            if gt is None:
+                raise DataError(f"no ground truth for {img.name}: expected {gt_dir / (img.stem + '.png')} or .npy")
+        kf = _find(k_dir, img.stem, (".txt",)) if k_dir is not None else None
+        frames.append((img, sp, gt, kf or k_all))
+    return frames
+
+
+def check_sizes(frames) -> None:
+    """Every frame's sparse depth and ground truth have its image's size, read from the file headers
+    (:func:`prjax.data.io.image_size`: no decoding, so every frame is checked when the dataset is built, not
+    when training first draws it); one DataError naming the first frame that differs."""
+    for img, sp, gt, *_ in frames:
+        size = image_size(img)
+        if size is None:
+            continue
+        for what, path in (("sparse depth", sp), ("ground truth", gt)):
+            other = image_size(path) if path is not None else None
+            if other is not None and other != size:
+                raise DataError(f"frame {img.stem}: RGB and {what} have different sizes: rgb {size[1]}x{size[0]}, "
+                                f"{what} {other[1]}x{other[0]} (W x H): {path}")
 
 
 SPARSE_SOURCES = ("given", "uniform", "lidar")
@@ -252,10 +300,11 @@ class FolderDataset:
                  check_depth_units: bool = True, *, frames=(), exclude=(), train: bool = False, seed: int = 0,
                  sparse: str = "given", num_sparse: int = 500, density_range=(0.0, 0.0), patterns=("uniform",),
                  eval_pattern: str = "uniform", long_side: int = 0, augment: bool = False,
-                 aug_scale: bool = True, aug_rotate: bool = True, aug_flip: bool = True, aug_color: bool = True):
+                 aug_scale: bool = True, aug_rotate: bool = True, aug_flip: bool = True, aug_color: bool = True,
+                 scale_flag: str = units.DEFAULT_FLAG):
         self.root = absolute(path)
         if not self.root.is_dir():
-            raise DataError(f"folder not found: {self.root}")
+            raise DataError(not_found(self.root, "folder"))
         if sparse not in SPARSE_SOURCES:
             raise DataError(f"sparse input {sparse!r}: expected one of {SPARSE_SOURCES}")
         if not (depth_scale > 0 and np.isfinite(depth_scale)):
@@ -272,7 +321,7 @@ class FolderDataset:
         self.draw = sparse_dir is None
         k_dir = self.root / "intrinsics" if (self.root / "intrinsics").is_dir() else None
         k_all = next((self.root / n for n in ("K.txt", "intrinsics.txt") if (self.root / n).is_file()), None)
-        images = sorted(p for p in rgb_dir.iterdir() if p.suffix.lower() in IMAGE_EXTS and p.is_file())
+        images = list_files(rgb_dir, IMAGE_EXTS)
         if not images:
             raise DataError(f"empty folder: no images ({'/'.join(IMAGE_EXTS)}) in {rgb_dir}")
         stems = [p.stem for p in images]
@@ -283,27 +332,11 @@ class FolderDataset:
             if not images:
                 raise DataError(f"no frame of {rgb_dir} is left by the selection frames={tuple(frames)} "
                                 f"exclude={tuple(exclude)}")
-        self.frames = []
-        sparse_files = DepthFiles(sparse_dir) if sparse_dir is not None and not self.draw else None
-        gt_files = DepthFiles(gt_dir) if gt_dir is not None else None
-        for img in images:
-            sp = None
-            if sparse_files is not None:
-                sp = sparse_files.find(img.stem)
-                if sp is None:
-                    raise DataError(f"no sparse depth for {img.name}: expected {sparse_dir / (img.stem + '.png')} "
-                                    f"or .npy")
-            gt = None
-            if gt_files is not None:
-                gt = gt_files.find(img.stem)
-                if gt is None:
-                    raise DataError(f"no ground truth for {img.name}: expected {gt_dir / (img.stem + '.png')} "
-                                    f"or .npy")
-            kf = _find(k_dir, img.stem, (".txt",)) if k_dir is not None else None
-            self.frames.append((img, sp, gt, kf or k_all))
+        self.frames = _match_files(images, None if self.draw else sparse_dir, gt_dir, k_dir, k_all)
         if max_samples and max_samples > 0:
             self.frames = self.frames[:max_samples]
-        self.depth_scale = float(depth_scale)
+        check_sizes(self.frames)
+        self.depth_scale, self.scale_flag = float(depth_scale), scale_flag
         self.height, self.width, self.crop = height, width, crop
         self.K = None if K is None else np.asarray(K, np.float32)
         self.has_gt = gt_dir is not None
@@ -320,7 +353,7 @@ class FolderDataset:
         if self.draw and self.num_sparse <= 0 and not (self.train and self.density_range[1] > 0):
             raise DataError(f"drawing the sparse input needs num_sparse > 0, got {num_sparse}")
         if check_depth_units:
-            check_units(self.frames, self.depth_scale)
+            check_units(self.frames, self.depth_scale, scale_flag=scale_flag)
 
     def __len__(self) -> int:
         return len(self.frames)
@@ -332,12 +365,12 @@ class FolderDataset:
         img, sp, gt, kf = self.frames[index]
         K = self.K if self.K is not None else kf
         if sp is not None:
-            s = load_frame(img, sp, gt, self.depth_scale, K, name=img.stem)
+            s = load_frame(img, sp, gt, self.depth_scale, K, name=img.stem, scale_flag=self.scale_flag)
             return s["rgb"], s["sparse"][..., 0], s["gt"][..., 0], s["K"]
         rgb = read_rgb(img)
         depth = read_depth(gt, self.depth_scale)
         check_same_size(rgb, depth, "ground truth", gt)
-        units.check_frame(None, depth, sparse_path=None, gt_path=gt, scale=self.depth_scale)
+        units.check_frame(None, depth, sparse_path=None, gt_path=gt, scale=self.depth_scale, flag=self.scale_flag)
         if K is None:
             K = default_intrinsics(*rgb.shape[:2])
         elif isinstance(K, (str, pathlib.Path)):

@@ -15,9 +15,10 @@ from prjax import baselines as bl
 from prjax import depth as depth_lib
 from prjax import viz
 from prjax.data.pipeline import Holdout
+from prjax.data.sparse import holdout_unscored
 from prjax.errors import DataError, Interrupted, OutputError, StopSignals, UsageError
 from prjax.model import inference_fn
-from prjax.paths import absolute
+from prjax.paths import absolute, atomic_path
 from prjax.predict.frames import check_min_confidence, check_ply, load_user_frames, read_frame_intrinsics
 from prjax.predict.outdir import PNG_MARK, PREDICTIONS_FILE, check_out_dir, finished_earlier, output_names, write_json
 from prjax.predict.ply import depth_to_points, write_ply
@@ -167,10 +168,12 @@ def _predict_frame(ck, fn, seen, frame, s, st, name, out, begin, *, is_pr, kitti
         png_depth = np.where(keep, depth, np.float32(0))
         rec["kept_fraction"] = float(keep.mean())
     begin(f"{name}.png")
-    viz.save_depth_png16(out / f"{name}.png", png_depth, text=PNG_MARK)
+    with atomic_path(out / f"{name}.png") as tmp:     # a full disk leaves no truncated file (nor the temporary)
+        viz.save_depth_png16(tmp, png_depth, text=PNG_MARK)
     if not kitti_submission:
         begin(f"{name}.npy")
-        np.save(out / f"{name}.npy", depth)
+        with atomic_path(out / f"{name}.npy") as tmp:
+            np.save(tmp, depth)
         gt = s["gt"][..., 0] if gt_path is not None or holdout else None
         if gt is not None:
             _score(rec, s, depth, gt, keep, gt_path, holdout)
@@ -182,7 +185,8 @@ def _predict_frame(ck, fn, seen, frame, s, st, name, out, begin, *, is_pr, kitti
                 gt=gt, num_planes=int(ck.config.model.num_planes) if is_pr else None,
                 planes=np.asarray(res["planes"][0]) if is_pr else None)
             begin(f"{name}_panel.png")
-            viz.save_png(out / f"{name}_panel.png", panel, text=PNG_MARK)
+            with atomic_path(out / f"{name}_panel.png") as tmp:
+                viz.save_png(tmp, panel, text=PNG_MARK)
         if K is not None:
             begin(f"{name}.ply")
             cloud = depth_to_points(depth, K, s["rgb"], keep=keep,
@@ -237,6 +241,8 @@ def _score(rec: dict, s: dict, depth: np.ndarray, gt: np.ndarray, keep, gt_path,
     if keep is not None:
         rec.update({f"kept_{k}": v for k, v in _errors(depth, np.where(keep, gt, 0)).items()})
     rec["gt"] = str(gt_path) if gt_path is not None else f"holdout {holdout:g} of the sparse points"
+    if holdout and "rmse" not in rec:     # too few points to hold any out: said per frame, not silent
+        rec["not_scored"] = holdout_unscored(int((s["sparse"] > 0).sum()), holdout)
 
 
 def _frame_line(rec: dict, name: str, min_confidence, holdout: float) -> str:
@@ -246,6 +252,8 @@ def _frame_line(rec: dict, name: str, min_confidence, holdout: float) -> str:
     if "rmse" in rec:
         msg += (f", RMSE {rec['rmse']:.3f} m, MAE {rec['mae']:.3f} m (linear interpolation: RMSE "
                 f"{rec['baselines']['linear']['rmse']:.3f} m)" + (" on held-out points" if holdout else ""))
+    elif rec.get("not_scored"):
+        msg += f", {rec['not_scored']}"
     return msg
 
 
