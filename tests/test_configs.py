@@ -9,7 +9,6 @@ import pytest
 
 from conftest import call_main
 
-from prjax import train as train_lib
 from prjax.config import base_config, load_config_file, validate_config
 from prjax.tools import evaluate as evaluate_cli
 from prjax.tools import train as train_cli

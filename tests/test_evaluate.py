@@ -155,7 +155,7 @@ def test_baselines_on_real_frames(realdata, tmp_path, capsys, dataset, sub, n, u
     res = json.loads((out / "metrics.json").read_text())
     assert res["num_images"] == n and res["units"] == units
     assert ("RMSE [mm]" in stdout) == (units == "kitti")
-    from prjax.config import base_config, load_config_file
+    from prjax.config import base_config
     cfg = ev.prepare_data_config(base_config(), dataset, str(realdata / sub))
     const = _gt_mean_rmse(cfg, n)                                # metres
     for m in ("linear", "classical", "nearest"):

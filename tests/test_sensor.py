@@ -1,6 +1,5 @@
 """prjax.data.sensor (structured-light depth, camera effects) and the sparse patterns of prjax.data.sparse."""
 import numpy as np
-import pytest
 
 from prjax.data import sensor
 from prjax.data.sparse import keypoint_sparse, scanline_sparse, uniform_sparse

@@ -17,7 +17,7 @@ from prjax.checkpoint.reports import _cause, _quiet_failed_reads
 from prjax.checkpoint.schema import COMPATIBLE_MODEL_FIELDS, MODEL_KEY, model_differences, model_settings
 from prjax.config import (apply_overrides, check_inference_overrides, config_from_dict, config_to_dict,
                           load_config_file)
-from prjax.errors import CheckpointError, ConfigError, OutputError
+from prjax.errors import CheckpointError, OutputError
 from prjax.paths import absolute
 
 

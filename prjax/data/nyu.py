@@ -32,7 +32,6 @@ sparse points come from ``eval_rng(index, seed)``.
 """
 from __future__ import annotations
 
-import pathlib
 
 import cv2
 import h5py
