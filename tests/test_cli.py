@@ -90,7 +90,7 @@ def _frames(root: pathlib.Path, n: int = 2):
         np.save(root / "gt" / f"f{i}.npy", gt)
 
 
-@pytest.mark.slow
+@pytest.mark.slow(reason="every command in its own Python process")
 def test_every_command_with_relative_paths(tmp_path, monkeypatch, capsys):
     """train.py with its default work directory runs/<config name>, then evaluate, predict and export,
     all from a new working directory and with relative paths only."""
@@ -132,7 +132,7 @@ def _drop_privilege(cmd):
     return ["setpriv", "--bounding-set=-dac_override,-dac_read_search", "--inh-caps=-all", "--", *cmd]
 
 
-@pytest.mark.slow
+@pytest.mark.slow(reason="a training command in its own Python process")
 def test_checkpoint_save_failure_is_one_clean_error(tmp_path):
     """The work directory becomes read-only after the first checkpoint: the run stops with one message
     naming the work directory and the cause, and the last good checkpoint stays readable."""

@@ -144,7 +144,7 @@ def test_distributed_arguments_from_config_and_environment(monkeypatch):
         train_lib.distributed_arguments(c)
 
 
-@pytest.mark.slow
+@pytest.mark.slow(reason="two training processes, then a resume")
 def test_two_processes_equal_one_process_and_resume(tmp_path):
     """sharding mode (global BatchNorm statistics): 2 processes x 1 device == 1 process x 1 device
     on the same global batches, after 2 steps and after both processes restart and resume to 4."""
@@ -196,7 +196,7 @@ def test_two_processes_equal_one_process_and_resume(tmp_path):
     assert json.loads((dist_dir / "config.json").read_text())["batch_size"] == 4
 
 
-@pytest.mark.slow
+@pytest.mark.slow(reason="two processes")
 def test_two_processes_pmap_per_device_batchnorm(tmp_path):
     """pmap mode: 2 processes x 1 device (BatchNorm statistics per device, pmean over both
     processes) == 1 process x 2 devices where device i gets process i's rows."""
@@ -218,7 +218,7 @@ def test_two_processes_pmap_per_device_batchnorm(tmp_path):
     assert s0["loss"] == pytest.approx(r["loss"], rel=1e-5)
 
 
-@pytest.mark.slow
+@pytest.mark.slow(reason="the full network in two processes")
 def test_real_network_two_processes_command_line(tmp_path):
     """The full PR-Net (tiny config) in two processes started by ``train.py --coordinator_address
     ... --num_processes 2 --process_id i``: both finish; process 0 alone wrote the logs."""

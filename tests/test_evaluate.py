@@ -35,7 +35,7 @@ def metric_rows(result):
 
 
 # ------------------------------------------------------------------ the table on a trained checkpoint
-@pytest.mark.slow
+@pytest.mark.slow(reason="evaluates every method on full-size frames")
 def test_metrics_table_and_json(tiny_workdir, tmp_path, capsys):
     out = tmp_path / "eval"
     code, stdout, err = run_main(["--checkpoint", str(tiny_workdir), "--out", str(out)], capsys)
@@ -64,7 +64,7 @@ def test_metrics_table_and_json(tiny_workdir, tmp_path, capsys):
         val["baseline_mean_sparse_rmse"], rel=1e-4)
 
 
-@pytest.mark.slow
+@pytest.mark.slow(reason="two full evaluations")
 def test_two_runs_give_identical_numbers(tiny_workdir, tmp_path):
     ck = ckpt_lib.load_checkpoint(tiny_workdir)
     a = ev.evaluate(ck.config, ck, out_dir=tmp_path / "a", verbose=False)
@@ -73,7 +73,7 @@ def test_two_runs_give_identical_numbers(tiny_workdir, tmp_path):
     assert metric_rows(a) == metric_rows(b)
 
 
-@pytest.mark.slow
+@pytest.mark.slow(reason="two full evaluations")
 def test_explicit_config_and_which_latest(tiny_workdir, tmp_path, capsys):
     # the shipped config has the same model settings as the run (only data sizes differ)
     code, stdout, err = run_main(["--checkpoint", str(tiny_workdir), "--which", "latest",
@@ -97,7 +97,7 @@ def test_explicit_config_and_which_latest(tiny_workdir, tmp_path, capsys):
     assert code == 2 and "cannot be overridden" in err
 
 
-@pytest.mark.slow
+@pytest.mark.slow(reason="trains and evaluates a second network")
 def test_regression_checkpoint_row(tiny_workdir, tmp_path, capsys):
     """A direct-regression run (written with prjax.checkpoint, untrained weights) adds its row."""
     import jax
@@ -179,7 +179,7 @@ def test_missing_checkpoint_and_arguments(tmp_path, capsys):
     assert code == 2 and "--data_path is required" in err
 
 
-@pytest.mark.slow
+@pytest.mark.slow(reason="a full evaluation")
 def test_config_that_does_not_match_the_checkpoint(tiny_workdir, tmp_path, capsys):
     # an explicit config with another D than the run's saved config
     code, _, err = run_main(["--checkpoint", str(tiny_workdir), "--config", str(REPO / "configs" / "synthetic_tiny.py"),
@@ -318,7 +318,7 @@ def test_a_size_larger_than_the_nyu_frame_is_refused(realdata, tmp_path, capsys)
     assert code == 0, err
 
 
-@pytest.mark.slow
+@pytest.mark.slow(reason="a full evaluation")
 def test_a_checkpoint_without_config_json_refuses_other_model_settings(tiny_workdir, tmp_path, capsys):
     """Issue 22, item 4: a checkpoint copied away from its config.json, evaluated with a --config whose
     plane setup differs (same array shapes), gave wrong numbers silently. Every checkpoint now carries

@@ -38,7 +38,7 @@ def inputs(b, h, w, seed=0):
     return rgb, sparse
 
 
-@pytest.mark.slow
+@pytest.mark.slow(reason="exports and runs the graph in a new Python process")
 def test_export_round_trip_without_model_code(tiny_workdir, tmp_path, capsys):
     pytest.importorskip("flatbuffers", reason="jax.export serialisation needs the 'flatbuffers' package")
     path = tmp_path / "model.jaxexport"
@@ -109,7 +109,7 @@ def test_export_bad_input(tmp_path, capsys):
         export_lib.load_exported(tmp_path / "none.jaxexport")
 
 
-@pytest.mark.slow
+@pytest.mark.slow(reason="compiles an export at a second size")
 def test_export_bad_size(tiny_workdir, tmp_path, capsys):
     code, _, err = run_main(["--checkpoint", tiny_workdir, "--out", tmp_path / "m.jaxexport",
                              "--height", 0, "--width", 32], capsys)

@@ -35,7 +35,7 @@ def test_linear_prior_samples_carry_the_linear_interpolation(tmp_path):
     assert "prior" in pad_batch(None, 2, (32, 48), with_prior=True)[0]
 
 
-@pytest.mark.slow
+@pytest.mark.slow(reason="fine-tunes the 14 M-parameter shipped model")
 def test_fine_tune_the_shipped_model_on_a_recording(tmp_path, capsys):
     _recording(tmp_path / "rec", n=8, h=48, w=72)
     wd = tmp_path / "run"

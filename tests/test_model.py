@@ -269,7 +269,7 @@ def test_guided_filter_changes_logits(step):
 
 # ----------------------------------------------------------------------------- slow (one compile each)
 
-@pytest.mark.slow
+@pytest.mark.slow(reason="the full network at NYU's full size")
 @pytest.mark.parametrize("b,h,w,d", [(1, 228, 304, 8), (1, 352, 1216, 64)], ids=["nyu", "kitti"])
 def test_full_size_eval(b, h, w, d):
     net = model_lib.PRNet(d)
@@ -283,7 +283,7 @@ def test_full_size_eval(b, h, w, d):
     _check_outputs(run(jax.random.PRNGKey(0), rgb, sparse, planes), b, h, w, d)
 
 
-@pytest.mark.slow
+@pytest.mark.slow(reason="compiles the network twice more (bfloat16, regression)")
 def test_bfloat16_train_step_and_regression_net_run():
     rgb, sparse, planes, gt = make_batch(jax.random.PRNGKey(6), 2, 50, 70, D)
     net = model_lib.PRNet(D, dtype=jnp.bfloat16)

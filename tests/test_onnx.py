@@ -251,7 +251,7 @@ def test_an_unsupported_primitive_is_named():
 
 
 @needs_onnx
-@pytest.mark.slow
+@pytest.mark.slow(reason="the export command in its own Python process")
 def test_cli_reports_an_unsupported_op_in_one_line(tiny_workdir, tmp_path, capsys, monkeypatch):
     from jax2onnx.plugins.plugin_system import PLUGIN_REGISTRY, import_all_plugins
 
@@ -281,7 +281,7 @@ def test_missing_onnx_packages_are_one_clear_error(monkeypatch):
 
 # ============================================================================ round trips
 @needs_onnx
-@pytest.mark.slow
+@pytest.mark.slow(reason="converts a whole network to ONNX")
 def test_cli_onnx_round_trip_batch_of_two(tiny_workdir, tmp_path, capsys):
     """prjax-export --format onnx on the tiny checkpoint (no host-side settings): a batch of 2 in ONNX Runtime
     equals prjax's inference frame by frame; other sizes and batches are refused with clear errors."""
@@ -353,7 +353,7 @@ def _nyu(realdata, num=500):
 
 
 @needs_onnx
-@pytest.mark.slow
+@pytest.mark.slow(reason="the shipped model converted to ONNX, on full-size frames")
 def test_shipped_model_on_the_real_nyu_frames(shipped, realdata, tmp_path):
     """pretrained/indoor with its saved inference settings (the linear prior and the 256-px working size run
     on the host, in onnx_inputs / onnx_outputs): one export for 480 x 640 frames, batch 2, runs at 192 x 256;
@@ -379,7 +379,7 @@ def test_shipped_model_on_the_real_nyu_frames(shipped, realdata, tmp_path):
 
 
 @needs_onnx
-@pytest.mark.slow
+@pytest.mark.slow(reason="the shipped model converted to ONNX, on full-size frames")
 def test_shipped_model_on_the_real_kitti_frames(shipped, realdata, tmp_path):
     """The same model on the three KITTI val_selection_cropped frames (1216 x 352; their velodyne_raw is
     simulated from the ground truth, realdata/MANIFEST.md; an indoor model, so this checks the export, not

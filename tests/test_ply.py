@@ -91,7 +91,7 @@ def test_intrinsics_from_a_file_or_one_file_per_frame(tmp_path):
     assert np.array_equal(ka, K) and np.array_equal(kb, k_b)
 
 
-@pytest.mark.slow
+@pytest.mark.slow(reason="predict's command on full-size frames")
 def test_predict_writes_the_point_cloud_of_its_depth(tiny_workdir, tmp_path, capsys):
     """The 32x48 frame of the tiny checkpoint (compiled already by the predict and evaluate tests)."""
     from prjax.checkpoint import load_checkpoint

@@ -99,7 +99,7 @@ def check_outputs(out, stems, sparse_dir):
     return rec
 
 
-@pytest.mark.slow
+@pytest.mark.slow(reason="full-size real frames")
 def test_predict_real_nyu_and_kitti_frames(tiny_workdir, nyu_frames, kitti_frames, tmp_path, capsys):
     out = tmp_path / "nyu"
     code, stdout, err = run_main(["--checkpoint", tiny_workdir, "--rgb", nyu_frames / "rgb",
@@ -133,7 +133,7 @@ def test_predict_real_nyu_and_kitti_frames(tiny_workdir, nyu_frames, kitti_frame
     assert np.abs(a - b).max() < 0.05        # same input up to 1 mm quantisation
 
 
-@pytest.mark.slow
+@pytest.mark.slow(reason="full-size KITTI frames")
 def test_kitti_submission_layout(tiny_workdir, kitti_frames, tmp_path, capsys):
     out = tmp_path / "submission"
     code, _, err = run_main(["--checkpoint", tiny_workdir, "--rgb", kitti_frames / "image",
@@ -210,7 +210,7 @@ def test_bad_input_messages(small_frame, tmp_path, capsys):
         assert code == 2 and "--depth_scale must be a positive, finite number" in err, err
 
 
-@pytest.mark.slow
+@pytest.mark.slow(reason="compiles the network at several frame sizes")
 def test_bad_frames_with_a_checkpoint(tiny_workdir, small_frame, tmp_path, capsys):
     out = tmp_path / "o"
     # RGB and sparse of different sizes
@@ -240,7 +240,7 @@ def test_command_line_exit_code_without_traceback(small_frame, tmp_path):
 
 
 # ------------------------------------------------------------------ --min_confidence
-@pytest.mark.slow
+@pytest.mark.slow(reason="full-size frames")
 def test_min_confidence_leaves_unconfident_pixels_invalid(tiny_workdir, small_frame, tmp_path, capsys):
     from prjax.checkpoint import load_checkpoint
     from prjax.data.folder import load_frame
@@ -276,7 +276,7 @@ def test_min_confidence_bad_values(small_frame, tmp_path, capsys):
     assert predict.check_min_confidence(None) is None and predict.check_min_confidence(0) == 0.0
 
 
-@pytest.mark.slow
+@pytest.mark.slow(reason="trains a regression network")
 def test_min_confidence_needs_a_prnet_and_no_kitti_submission(tiny_workdir, small_frame, tmp_path):
     import copy
     import dataclasses
@@ -418,7 +418,7 @@ def test_an_older_predictions_json_still_marks_its_files(tmp_path):
     assert predict.check_out_dir(frames[:1], out) >= {"f0.png", "f0.npy", "predictions.json"}
 
 
-@pytest.mark.slow
+@pytest.mark.slow(reason="full-size frames")
 def test_sparse_points_beyond_the_models_range_are_reported_and_kept(tiny_workdir, tmp_path, capsys):
     """Issue 22, item 3: points at 20 m (all equal, so the UR planes fall back to 0.1-10 m) were squashed to
     <= 10.07 m without a word. Predict and evaluate warn with the share and the range, record the same figure
@@ -462,7 +462,7 @@ def test_sparse_points_beyond_the_models_range_are_reported_and_kept(tiny_workdi
     assert json.loads((out / "predictions.json").read_text())["frames"][0]["beyond_range"]["points"] == 0
 
 
-@pytest.mark.slow
+@pytest.mark.slow(reason="predict's command in its own Python process, interrupted")
 def test_an_interrupted_predict_keeps_its_records_and_continues(tiny_workdir, tmp_path, capsys, monkeypatch,
                                                                sigint_default):
     """Issue 22, item 5: SIGTERM / SIGINT after frame k of n left predictions.json with "frames": [] and every

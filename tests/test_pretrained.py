@@ -41,7 +41,7 @@ def test_found_by_name_from_any_directory(tmp_path, monkeypatch):
     assert sum(p.stat().st_size for p in SHIPPED.rglob("*") if p.is_file()) < 60e6
 
 
-@pytest.mark.slow
+@pytest.mark.slow(reason="the shipped model on full-size real frames")
 @pytest.mark.parametrize("height,width", [(228, 304), (480, 640)])
 def test_beats_linear_interpolation_on_the_real_nyu_frames(realdata, tmp_path, monkeypatch, capsys, height, width):
     monkeypatch.chdir(tmp_path)
@@ -81,7 +81,7 @@ def test_ship_writes_a_slim_loadable_copy_and_never_overwrites(tiny_workdir, tmp
     assert code == 2 and "never overwritten" in err
 
 
-@pytest.mark.slow
+@pytest.mark.slow(reason="builds and installs a wheel")
 def test_a_regular_install_finds_the_shipped_model_from_any_folder(tmp_path):
     """``pip install .`` (not editable, the wheel pip builds from the source tree) into a fresh virtual
     environment ships pretrained/ as package data: from another folder ``prjax-predict --checkpoint indoor``

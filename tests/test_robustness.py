@@ -277,7 +277,7 @@ def _numbers(res):
     return {k: v for k, v in json.loads(json.dumps(res, default=str)).items() if k not in ("seconds", "command")}
 
 
-@pytest.mark.slow
+@pytest.mark.slow(reason="the whole report, twice")
 def test_report_end_to_end_and_deterministic(tiny_workdir, tmp_path):
     ck = load_checkpoint(tiny_workdir)
     a = rb.run_robustness(ck, tmp_path / "a", dataset="synthetic", quick=True, verbose=False)
@@ -313,7 +313,7 @@ def test_report_end_to_end_and_deterministic(tiny_workdir, tmp_path):
     assert "(capped on 2 of 2 frames)" in md
 
 
-@pytest.mark.slow
+@pytest.mark.slow(reason="trains a regression network")
 def test_regression_network_skips_the_calibration(tiny_workdir, tmp_path, monkeypatch):
     ck = load_checkpoint(tiny_workdir)
     cfg = copy.deepcopy(ck.config)
@@ -331,7 +331,7 @@ def test_regression_network_skips_the_calibration(tiny_workdir, tmp_path, monkey
     assert "Not measured: the checkpoint is a regression network" in (tmp_path / "robustness.md").read_text()
 
 
-@pytest.mark.slow
+@pytest.mark.slow(reason="the command in its own Python process")
 def test_command_line(tiny_workdir, tmp_path, capsys):
     out = tmp_path / "cli"
     code, stdout, err = call_main(rb_cli.main, ["--checkpoint", tiny_workdir, "--dataset", "synthetic", "--quick",
@@ -346,7 +346,7 @@ def test_command_line(tiny_workdir, tmp_path, capsys):
     assert code == 2 and "checkpoint not found" in err
 
 
-@pytest.mark.slow
+@pytest.mark.slow(reason="compiles the network at a folder's size")
 def test_frames_without_ground_truth_are_an_error(tiny_workdir, realdata, tmp_path, capsys):
     code, _, err = call_main(rb_cli.main, ["--checkpoint", tiny_workdir, "--dataset", "folder", "--data_path",
                                            realdata / "kitti" / "lidar_frames", "--out", tmp_path], capsys)

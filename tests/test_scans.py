@@ -193,7 +193,7 @@ def _scored_on_held_out_points(val_ds):
     return float(np.mean(rmse))
 
 
-@pytest.mark.slow
+@pytest.mark.slow(reason="trains on a folder of scans")
 def test_train_on_scans_alone_end_to_end(tmp_path, capsys):
     """(4) 2 steps on a folder of scans (32 training + 4 validation frames of 64x96, rgb/ + sparse/, millimetre
     PNGs; conftest's small config, so the session's compiled steps are reused): it trains, validates on the

@@ -192,7 +192,7 @@ def _run_study(argv, cwd):
 QUICK_VARIANTS = ("full", "DA", "regression", "linear", "classical", "nearest", "mean_sparse")
 
 
-@pytest.mark.slow
+@pytest.mark.slow(reason="trains the study's variants")
 def test_quick_study_end_to_end(tmp_path, realdata_or_none):
     """``python -m prjax.study --quick``: variants trained a few steps, scored, reported; run from a
     temporary working directory with relative paths only."""

@@ -44,7 +44,7 @@ def base_run(tmp_path_factory):
 
 
 # ------------------------------------------------------------------------- end to end
-@pytest.mark.slow
+@pytest.mark.slow(reason="trains until the loss improves")
 def test_trains_end_to_end(base_run):
     workdir, summary, traces = base_run
     assert summary["step"] == summary["total_steps"] == 64
@@ -83,7 +83,7 @@ def test_trains_end_to_end(base_run):
     assert best == [best_step]
 
 
-@pytest.mark.slow
+@pytest.mark.slow(reason="the command in its own Python process")
 def test_plots_only_command(base_run, tmp_path):
     workdir, _, _ = base_run
     (workdir / "plots" / "train.png").unlink()
@@ -105,7 +105,7 @@ KILLED_RUN = textwrap.dedent(r"""
 """)
 
 
-@pytest.mark.slow
+@pytest.mark.slow(reason="trains, is killed, resumes")
 def test_sigkill_exact_resume_and_checkpoint_fallback(base_run, tmp_path):
     """A run SIGKILLed after its step-8 checkpoint resumes (from 8 or later) to step 16 with
     the same losses as the uninterrupted run; then a corrupt latest checkpoint (16) falls
@@ -163,7 +163,7 @@ SIGNAL_POINTS = [("train_one_step", 5), ("fetch_metrics", 6), ("validate", 8), (
 SIGNAL_RUN_STEPS = 10   # past every point (validation at the epoch end, step 8); the resumed run goes on to it
 
 
-@pytest.mark.slow
+@pytest.mark.slow(reason="trains, is interrupted at four points, resumes")
 @pytest.mark.parametrize("point,signum", [(p, s) for p, s in zip(
     SIGNAL_POINTS, [signal.SIGINT, signal.SIGTERM, signal.SIGINT, signal.SIGTERM])], ids=lambda v: str(v))
 def test_signal_saves_a_consistent_checkpoint_and_resumes_exactly(base_run, tmp_path, monkeypatch, point, signum,
@@ -331,7 +331,7 @@ def test_closed_event_loop_reports_are_dropped(capsys):
     assert sys.unraisablehook.prjax_closed_loop_filter
 
 
-@pytest.mark.slow
+@pytest.mark.slow(reason="trains a second network")
 def test_refuses_incompatible_model(base_run, monkeypatch):
     workdir, _, _ = base_run
     monkeypatch.setattr(train_setup, "build_task", lambda *a, **k: pytest.fail("compiled before the check"))
@@ -339,7 +339,7 @@ def test_refuses_incompatible_model(base_run, monkeypatch):
         train_lib.train_and_evaluate(small_config(**{"model.num_planes": 16}), str(workdir))
 
 
-@pytest.mark.slow
+@pytest.mark.slow(reason="trains to a NaN")
 def test_nan_guard_stops_and_keeps_last_good_checkpoint(base_run, tmp_path, monkeypatch):
     """An inf in the 3rd batch's RGB makes the loss NaN at step 3: the run stops naming the
     step, and the checkpoint of step 2 stays the latest (the bad state is never saved)."""
@@ -479,7 +479,7 @@ def test_batch_larger_than_the_data_leaves_no_work_directory(tmp_path):
     assert not (tmp_path / "w").exists()
 
 
-@pytest.mark.slow
+@pytest.mark.slow(reason="compiles the step at a second batch size")
 def test_resume_refuses_a_new_batch_size_and_records_other_changes(base_run, tmp_path, monkeypatch):
     workdir = tmp_path / "run"
     train_lib.train_and_evaluate(small_config(max_steps=4), str(workdir))
@@ -597,7 +597,7 @@ def test_two_devices_match_one_device(tmp_path):
     assert r.returncode == 0 and "TWO-DEVICE OK" in r.stdout, (r.stdout[-3000:] + r.stderr[-5000:])
 
 
-@pytest.mark.slow
+@pytest.mark.slow(reason="trains with a transfer guard")
 def test_metrics_stay_on_the_device_between_log_steps(base_run, tmp_path, monkeypatch):
     """With log_every_steps=8 the loop fetches metrics from the device once per 8 steps (and before the
     epoch-end checkpoints, which fall on the same steps), not after every step; the logged means equal
@@ -630,7 +630,7 @@ def _params(path, which="best"):
     return jax.tree.leaves(ckpt_lib.load_checkpoint(path, which=which).variables["params"])
 
 
-@pytest.mark.slow
+@pytest.mark.slow(reason="trains two runs")
 def test_init_from_starts_from_the_checkpoint_with_a_fresh_optimiser(base_run, tmp_path, capsys):
     """Two steps from base_run's best checkpoint (the same compiled step): every parameter moves by at most
     a few Adam steps of lr from the source, the step count and the schedule start at 0."""
