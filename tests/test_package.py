@@ -105,6 +105,8 @@ def test_no_function_is_longer_than_80_lines():
                 if n > 80:
                     long.append(f"{p.relative_to(PKG)}:{node.lineno} {node.name} ({n} lines)")
     assert not long, long
+
+
 def test_pyproject_lists_every_package():
     """pyproject.toml lists the packages (a package-dir mapping puts pretrained/ in as prjax.pretrained, which a
     packages.find result cannot take): every folder of prjax/ with an __init__.py must be in the list."""
@@ -138,15 +140,20 @@ def test_no_submodule_imports_its_own_package():
     assert not bad, bad
 
 
-def test_the_export_package_is_split_by_job():
-    """Issue 29, item 3 (export): prjax/export/__init__.py only re-exports the names of its modules (no code of
-    its own), and no module there is over 800 lines."""
-    init = PKG / "export" / "__init__.py"
-    tree = ast.parse(init.read_text())
-    assert all(isinstance(n, (ast.Expr, ast.ImportFrom, ast.Assign)) for n in tree.body)
-    assert {n.targets[0].id for n in tree.body if isinstance(n, ast.Assign)} == {"__all__"}
-    for p in (PKG / "export").glob("*.py"):
-        assert len(p.read_text().splitlines()) <= 800, p
-    import prjax.export as ex
+def test_no_module_is_over_800_lines():
+    """Issue 29, item 3: a module that grows past 800 lines is split by job."""
+    big = {str(p.relative_to(PKG)): n for p in PKG.rglob("*.py") if (n := len(p.read_text().splitlines())) > 800}
+    assert not big, big
 
-    assert all(hasattr(ex, name) for name in ex.__all__)
+
+@pytest.mark.parametrize("package", ["export", "checkpoint"])
+def test_the_split_packages_only_re_export(package):
+    """Issue 29, item 3: prjax/export/__init__.py and prjax/checkpoint/__init__.py only re-export the names of their
+    modules (no code of their own), and every name they export exists."""
+    import importlib
+
+    tree = ast.parse((PKG / package / "__init__.py").read_text())
+    assert all(isinstance(n, (ast.Expr, ast.ImportFrom, ast.Import, ast.Assign)) for n in tree.body)
+    assert {n.targets[0].id for n in tree.body if isinstance(n, ast.Assign)} == {"__all__"}
+    mod = importlib.import_module(f"prjax.{package}")
+    assert all(hasattr(mod, name) for name in mod.__all__)
