@@ -27,6 +27,7 @@ import os
 import pathlib
 import sys
 
+import cv2
 import numpy as np
 
 from prjax import baselines as bl
@@ -93,10 +94,19 @@ def pictures(ck, root: pathlib.Path, out: pathlib.Path) -> list[str]:
         o = fn(ck.variables, s["rgb"][None], s["sparse"][None])
         for name, pred, extra in (("prjax", np.asarray(o["depth"][0]), dict(confidence=np.asarray(o["confidence"][0]))),
                                   ("linear", bl.linear_fill(s["sparse"]), {})):
-            panel = viz.prediction_panel(s["rgb"], s["sparse"], pred, gt=s["gt"], **extra)
-            viz.save_png(out / "pictures" / f"{key}_{name}.png", panel)
+            save_jpeg(out / "pictures" / f"{key}_{name}.jpg",
+                      viz.prediction_panel(s["rgb"], s["sparse"], pred, gt=s["gt"], **extra))
         names.append(key)
     return names
+
+
+def save_jpeg(path: pathlib.Path, panel: np.ndarray) -> None:
+    """A panel at half its size as JPEG (quality 90): the pictures of a shipped model's report stay ~0.3 MB each
+    (full-size PNG panels of 1216x352 frames are 2 MB)."""
+    small = cv2.resize(panel, (panel.shape[1] // 2, panel.shape[0] // 2), interpolation=cv2.INTER_AREA)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if not cv2.imwrite(str(path), cv2.cvtColor(small, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, 90]):
+        raise OSError(f"could not write {path}")
 
 
 def markdown(ck, args, scores: dict, beams: dict | None, pics: list[str]) -> list[str]:
@@ -106,7 +116,7 @@ def markdown(ck, args, scores: dict, beams: dict | None, pics: list[str]) -> lis
              "prjax / IP-Basic |", "|---|---|---|---|---|---|---|"]
     for key, r in scores.items():
         cell = lambda m: f"{r[m]['rmse_mm']:.0f} / {r[m]['mae_mm']:.0f}"  # noqa: E731
-        lines.append(f"| {SETS[key]['label']} | **{cell('prjax')}** | {cell('linear')} | {cell('classical')} | "
+        lines.append(f"| {SETS[key]['label']} | {cell('prjax')} | {cell('linear')} | {cell('classical')} | "
                      f"{cell('nearest')} | {r['prjax/linear']['rmse_mm']:.2f}, {r['prjax/linear']['mae_mm']:.2f} | "
                      f"{r['prjax/classical']['rmse_mm']:.2f}, {r['prjax/classical']['mae_mm']:.2f} |")
     if beams:
@@ -118,7 +128,7 @@ def markdown(ck, args, scores: dict, beams: dict | None, pics: list[str]) -> lis
                                                      for m in (net, "linear", "classical")) + " |")
     for key in pics:
         lines += ["", f"**{SETS[key]['label']}**: prjax, then linear interpolation", "",
-                  f"![prjax](pictures/{key}_prjax.png)", "", f"![linear](pictures/{key}_linear.png)"]
+                  f"![prjax](pictures/{key}_prjax.jpg)", "", f"![linear](pictures/{key}_linear.jpg)"]
     return lines + [""]
 
 
