@@ -123,20 +123,23 @@ def test_a_regular_install_finds_the_shipped_model_from_any_folder(tmp_path):
         return subprocess.run([str(a) for a in argv], cwd=elsewhere, env=env, capture_output=True, text=True,
                               timeout=900)
 
+    shipped = ckpt_lib.pretrained_names()              # every model of the source tree's pretrained/ is installed
+    assert "indoor" in shipped and "outdoor" in shipped
     where = run(py, "-c", textwrap.dedent("""
         import prjax, prjax.checkpoint as c
         from prjax.paths import absolute
         ck = c.load_for_inference(absolute("indoor"))
-        print(prjax.__file__, c.PRETRAINED_DIR, c.pretrained_names(), ck.workdir, c.is_shipped(ck.path))"""))
+        print(prjax.__file__, c.PRETRAINED_DIR, ",".join(c.pretrained_names()), ck.workdir, c.is_shipped(ck.path))"""))
     assert where.returncode == 0, where.stderr[-3000:]
     assert where.stdout.split() == [str(pathlib.Path(purelib) / "prjax" / "__init__.py"), str(installed.parent),
-                                    "['indoor']", str(installed), "True"]
+                                    ",".join(shipped), str(installed), "True"]
     predict = [venv / "bin" / "prjax-predict", "--rgb", "rgb", "--sparse", "sparse", "--no_panels", "--quiet"]
     r = run(*predict, "--checkpoint", "indoor", "--out", "pred")
     assert r.returncode == 0, r.stderr[-3000:]
     assert (elsewhere / "pred" / "f0.npy").is_file() and (np.load(elsewhere / "pred" / "f0.npy") > 0).all()
-    r = run(*predict, "--checkpoint", "outdoor", "--out", "pred2")
-    assert r.returncode == 2 and f"checkpoint not found: {elsewhere / 'outdoor'} (shipped models: indoor)" in r.stderr
+    r = run(*predict, "--checkpoint", "nosuchmodel", "--out", "pred2")
+    assert r.returncode == 2 and (f"checkpoint not found: {elsewhere / 'nosuchmodel'} (shipped models: "
+                                  f"{', '.join(shipped)})") in r.stderr, r.stderr
     (elsewhere / "indoor").mkdir()                                     # a local folder of that name wins
     r = run(*predict, "--checkpoint", "indoor", "--out", "pred3")
     assert r.returncode == 2 and f"{elsewhere / 'indoor'} is not a prjax checkpoint" in r.stderr, r.stderr
