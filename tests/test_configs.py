@@ -15,23 +15,21 @@ from prjax.tools import train as train_cli
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 CONFIGS = ("synthetic_tiny", "synthetic", "synthetic_outdoor", "nyu", "kitti")
-PANDASET = REPO.parent / "shared" / "realdata" / "pandaset"
 
 
-@pytest.mark.parametrize("name", ["pretrain_outdoor", "finetune_lidar"])
-def test_the_outdoor_recipe_configs_validate_and_agree(name):
+def test_the_outdoor_recipe_configs_validate_and_agree():
     """pretrained/recipe_outdoor.sh's two stages: each validates on the PandaSet folder, and stage 2 (init_from)
     has stage 1's network (init_from checks every model field), the same PandaSet split, scans alone."""
-    if not PANDASET.is_dir():
-        pytest.skip(f"no PandaSet frames at {PANDASET} (../shared/realdata)")
-    c = load_config_file(name)
-    assert c.is_locked and validate_config(c) is None
     stage1, stage2 = load_config_file("pretrain_outdoor"), load_config_file("finetune_lidar")
+    if not pathlib.Path(stage2.data.path).is_dir():
+        pytest.skip(f"no PandaSet frames at {stage2.data.path} (../shared/realdata)")
+    for c in (stage1, stage2):
+        assert c.is_locked and validate_config(c) is None
+    assert stage1.data.mix_path == stage2.data.path
     assert stage1.model.to_dict() == stage2.model.to_dict()
     assert (stage1.data.mix_frames, stage2.data.train_frames, stage2.data.val_frames) == (
         ("00000-00020",), ("00000-00020",), ("00021-00027",))
     assert stage2.data.holdout_fraction == 0.2 and stage2.init_from == "pretrained/outdoor"
-
 
 
 @pytest.mark.parametrize("name", CONFIGS)
