@@ -28,6 +28,19 @@ HEAVY_FIRST = ("test_study.py", "test_train.py", "test_distributed.py", "test_cl
                "test_pretrained.py", "test_evaluate.py", "test_layers.py", "test_prior.py")
 
 
+# The fast tier compiles with XLA's backend (LLVM) optimisation off: its tests are bound by compilation (small
+# frames, a few steps), which this halves, while the compiled code runs 2-4x slower. The slow tier (training
+# runs, full-size frames) keeps XLA's default. Subprocesses of a test inherit the setting. An XLA_FLAGS that
+# already sets the level is left as it is.
+FAST_TIER_XLA_FLAG = "--xla_backend_optimization_level=0"
+
+
+def pytest_configure(config):
+    flags = os.environ.get("XLA_FLAGS", "")
+    if config.getoption("markexpr", "").strip() == "not slow" and "xla_backend_optimization_level" not in flags:
+        os.environ["XLA_FLAGS"] = f"{flags} {FAST_TIER_XLA_FLAG}".strip()
+
+
 def pytest_collection_modifyitems(config, items):
     rank = {name: i for i, name in enumerate(HEAVY_FIRST)}
     items.sort(key=lambda item: rank.get(item.path.name, len(rank)))   # stable: in-file order kept

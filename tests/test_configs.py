@@ -109,14 +109,14 @@ def test_a_mix_path_without_a_mix_fraction_is_refused(tmp_path):
     validate_config(c)
 
 
-def test_command_line_overrides_and_errors(tmp_path):
+def test_command_line_overrides_and_errors(tmp_path, capsys):
     """``--config.<field>=...`` reaches the config; bad fields / paths fail before training."""
-    r = subprocess.run([sys.executable, str(REPO / "train.py"), "--config", str(REPO / "configs" / "nyu.py"),
-                        "--config.batch_size=16", "--workdir", str(tmp_path / "w")],
-                       capture_output=True, text=True, timeout=300, cwd=tmp_path)
-    assert r.returncode != 0
-    assert "data.path is empty" in r.stderr, r.stderr[-2000:]
+    code, _, err = call_main(train_cli.main, ["--config", REPO / "configs" / "nyu.py", "--config.batch_size=16",
+                                              "--workdir", tmp_path / "w"], capsys)
+    assert code != 0
+    assert "data.path is empty" in err, err[-2000:]
     assert not (tmp_path / "w" / "checkpoints").exists()
+    # the script itself, from another directory
     r = subprocess.run([sys.executable, str(REPO / "train.py"), "--config.model.num_planez=4"],
                        capture_output=True, text=True, timeout=300, cwd=tmp_path)
     assert r.returncode != 0 and "num_planez" in r.stderr

@@ -48,8 +48,12 @@ def _data(k, s, h, w, cin, cout, pad, seed=0):
 
 
 def _value_and_grads(f, x, kern, gy):
-    y, vjp = jax.vjp(f, x, kern)
-    return (y,) + tuple(vjp(gy.astype(y.dtype)))
+    """(f(x, kern), d/dx, d/dkern) for the cotangent gy, compiled as one function (op by op, every small
+    primitive is compiled on its own, which costs more than the whole)."""
+    def vg(x, kern, gy):
+        y, vjp = jax.vjp(f, x, kern)
+        return (y,) + tuple(vjp(gy.astype(y.dtype)))
+    return jax.jit(vg)(x, kern, gy)
 
 
 @pytest.mark.parametrize("i", range(len(CASES)), ids=lambda i: "k{}s{}_{}x{}_{}".format(*CASES[i][:4], CASES[i][6]))
@@ -110,9 +114,10 @@ def test_conv_module_matches_nn_conv():
         assert jax.tree.map(jnp.shape, v) == jax.tree.map(jnp.shape, v2)
         if bias:
             v = jax.tree.map(lambda a: a + 0.1, v)          # non-zero bias
-        np.testing.assert_allclose(np.asarray(mine.apply(v, x)), np.asarray(ref.apply(v, x)), rtol=1e-5, atol=1e-5)
-        g_ref = jax.grad(lambda v: jnp.sum(ref.apply(v, x) ** 2))(v)
-        g_mine = jax.grad(lambda v: jnp.sum(mine.apply(v, x) ** 2))(v)
+        np.testing.assert_allclose(np.asarray(jax.jit(mine.apply)(v, x)), np.asarray(jax.jit(ref.apply)(v, x)),
+                                   rtol=1e-5, atol=1e-5)
+        g_ref = jax.jit(jax.grad(lambda v: jnp.sum(ref.apply(v, x) ** 2)))(v)
+        g_mine = jax.jit(jax.grad(lambda v: jnp.sum(mine.apply(v, x) ** 2)))(v)
         for a, b in zip(jax.tree.leaves(g_mine), jax.tree.leaves(g_ref)):
             np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-4, atol=1e-3)
 

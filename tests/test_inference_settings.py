@@ -15,9 +15,26 @@ from prjax.errors import ConfigError
 H, W = 32, 48
 
 
+def _with(mc, **fields):
+    mc = mc.copy_and_resolve_references()
+    for k, v in fields.items():
+        mc[k] = v
+    return mc
+
+
+def _part_of(tree, shapes):
+    """The arrays of ``tree`` at the paths of ``shapes`` (a sub-network's variables), checked for shape."""
+    if not isinstance(shapes, dict):
+        assert np.shape(tree) == shapes.shape
+        return tree
+    return {k: _part_of(tree[k], v) for k, v in shapes.items()}
+
+
 @pytest.fixture(scope="module")
 def net():
-    """A PR-Net with the push-pull prior and prior_skip, random weights, and one frame."""
+    """A PR-Net with the push-pull prior and prior_skip, random weights, and one frame; and the fresh initial
+    variables of the same network with ``model.prior_gate`` (one compiled init serves both: the ungated
+    network's variables are a part of the gated one's)."""
     cfg = config_with("pretrain_indoor", {"data.height": H, "data.width": W})
     mc = cfg.model
     model = model_lib.build_model(mc)
@@ -25,25 +42,28 @@ def net():
     rgb = rng.random((1, H, W, 3)).astype(np.float32)
     sparse = np.where(rng.random((1, H, W, 1)) < 0.05, rng.uniform(1.0, 6.0, (1, H, W, 1)), 0).astype(np.float32)
     planes = model_lib.planes_for(sparse, mc)
+    gated = model_lib.build_model(_with(mc, prior_gate=True))
     # compiled: un-jitted, flax's init runs the network op by op (one small compile per op and shape)
-    variables = jax.jit(lambda key: model.init(key, rgb, sparse, planes, train=False))(jax.random.PRNGKey(0))
+    fresh_gated = jax.device_get(
+        jax.jit(lambda key: gated.init(key, rgb, sparse, planes, train=False))(jax.random.PRNGKey(0)))
+    shapes = jax.eval_shape(lambda: model.init(jax.random.PRNGKey(0), rgb, sparse, planes, train=False))
+    variables = _part_of(fresh_gated, shapes)
     # perturb the zero-initialised heads so that the network is not just its prior
     variables = jax.tree.map(lambda x: x + 0.01 * np.asarray(rng.standard_normal(np.shape(x)), np.float32)
                              if np.ndim(x) else x, variables)
-    return mc, model, variables, rgb, sparse
+    return mc, model, variables, rgb, sparse, (gated, fresh_gated)
+
+
+_FORWARDS = {}
 
 
 def _forward(model, mc, variables, rgb, sparse, prior_dense=None):
-    """model_lib.forward, jit-compiled (the reference the inference settings are checked against)."""
-    return jax.jit(lambda v, r, s, d: model_lib.forward(model, mc, v, r, s, prior_dense=d))(
-        variables, rgb, sparse, prior_dense)
-
-
-def _with(mc, **fields):
-    mc = mc.copy_and_resolve_references()
-    for k, v in fields.items():
-        mc[k] = v
-    return mc
+    """model_lib.forward, jit-compiled once per (network, with or without a given prior) in this module (the
+    reference the inference settings are checked against)."""
+    key = (id(model), prior_dense is None)
+    if key not in _FORWARDS:
+        _FORWARDS[key] = jax.jit(lambda v, r, s, d: model_lib.forward(model, mc, v, r, s, prior_dense=d))
+    return _FORWARDS[key](variables, rgb, sparse, prior_dense)
 
 
 def test_working_size():
@@ -71,7 +91,7 @@ def test_resize_inputs_keeps_the_points_and_averages_the_rgb():
 
 
 def test_linear_prior_fill_equals_forward_with_the_linear_interpolation(net):
-    mc, model, variables, rgb, sparse = net
+    mc, model, variables, rgb, sparse, _ = net
     got = model_lib.inference_fn(_with(mc, prior_fill="linear"))(variables, rgb, sparse)
     dense = linear_fill(sparse[0])[None]
     ref = _forward(model, mc, variables, rgb, sparse, prior_dense=dense)
@@ -81,7 +101,7 @@ def test_linear_prior_fill_equals_forward_with_the_linear_interpolation(net):
 
 
 def test_max_side_runs_the_network_at_the_working_size(net):
-    mc, model, variables, rgb, sparse = net
+    mc, model, variables, rgb, sparse, _ = net
     got = model_lib.inference_fn(_with(mc, inference_max_side=24))(variables, rgb, sparse)
     assert {k: np.shape(v) for k, v in got.items() if k != "planes"} == {
         "depth": (1, H, W, 1), "plane_index": (1, H, W, 1), "confidence": (1, H, W, 1)}
@@ -110,7 +130,7 @@ def test_points_beyond_the_models_range_keep_their_measured_values(net, max_side
     everywhere else the read-out, inside the range."""
     from prjax import depth as depth_lib
 
-    mc, model, variables, rgb, _ = net
+    mc, model, variables, rgb, _, _ = net
     sparse = np.zeros((1, H, W, 1), np.float32)
     sparse[0, 3::7, 2::9] = 20.0
     got = model_lib.inference_fn(_with(mc, inference_max_side=max_side))(variables, rgb, sparse)
@@ -131,15 +151,12 @@ def test_prior_gate_starts_as_the_half_blend_of_the_loaded_network_and_its_prior
     from prjax import prior as prior_lib
     from prjax.errors import CheckpointError
 
-    mc, model, variables, rgb, sparse = net
-    gated = model_lib.build_model(_with(mc, prior_gate=True))
+    mc, model, variables, rgb, sparse, (gated, fresh) = net
     planes = model_lib.planes_for(sparse, mc)
-    # compiled, as in the fixture (op by op, flax runs every layer as its own small compile)
-    fresh = jax.jit(lambda key: gated.init(key, rgb, sparse, planes, train=False))(jax.random.PRNGKey(1))
-    merged = ckpt_lib.merge_variables(jax.device_get(fresh), jax.device_get(variables))
+    merged = ckpt_lib.merge_variables(fresh, jax.device_get(variables))
     assert np.all(np.asarray(merged["params"]["head_g"]["kernel"]) == 0)
     got = jax.jit(lambda v: gated.apply(v, rgb, sparse, planes, train=False))(merged)
-    ref = jax.jit(lambda v: model.apply(v, rgb, sparse, planes, train=False))(variables)
+    ref = model_lib.inference_fn(mc)(variables, rgb, sparse)     # the points are in range: depth = forward's
     np.testing.assert_allclose(got["pr_depth"], ref["depth"], rtol=1e-5, atol=1e-5)
     prior = np.asarray(prior_lib.pyramid_fill(sparse)[0])
     np.testing.assert_allclose(got["depth"], 0.5 * (prior + np.asarray(ref["depth"])), rtol=1e-5, atol=1e-5)

@@ -145,6 +145,8 @@ def _rel_close(a, b, rtol, name):
     assert err <= rtol, (name, err)
 
 
+@pytest.mark.slow(reason="compiles the encoder forward and backward twice (tests/test_conv.py checks every conv "
+                         "formulation in the fast tier)")
 def test_encoder_conv_impl_fast_equals_xla_value_and_gradient():
     """config.model.conv_impl only changes how the strided convs are computed, not what.
 

@@ -133,7 +133,7 @@ def test_prior_inputs_are_a_pr_encoding_of_the_fill():
 
     s = _sparse(16, 24, {(2, 3): 1.0, (10, 20): 4.0, (14, 5): 2.5})
     planes = pr.make_planes(s, 4, "UR")
-    x = np.asarray(prior_inputs(jnp.asarray(s), planes))
+    x = np.asarray(jax.jit(prior_inputs)(jnp.asarray(s), planes))
     assert x.shape == (1, 16, 24, 4 + 2)
     np.testing.assert_allclose(x[..., :4].sum(-1), 1.0)            # one plane per pixel (the fill is dense)
     dense = np.asarray(fill(s)[0])

@@ -587,6 +587,7 @@ TWO_DEVICE_SCRIPT = textwrap.dedent(r'''
 ''')
 
 
+@pytest.mark.slow(reason="compiles the step for two devices in a subprocess (about a minute)")
 def test_two_devices_match_one_device(tmp_path):
     script = tmp_path / "two_devices.py"
     script.write_text(TWO_DEVICE_SCRIPT)
@@ -776,3 +777,37 @@ def test_resuming_with_a_changed_init_from_says_it_is_ignored(tiny_workdir, tmp_
     lines = [ln for ln in out.splitlines() if "is ignored" in ln]
     assert lines == [f"note: init_from={str(tiny_workdir)!r} is ignored: this run resumes from its own checkpoint 2 "
                      "(init_from only starts a new run; it was ''); use a new --workdir to start from it"], out
+
+
+class _TinyNet:
+    """What make_init needs of a network: ``init(rngs, rgb, sparse, planes, train=)``; one random layer."""
+
+    def init(self, rngs, rgb, sparse, planes, train):
+        import flax.linen as nn
+        return nn.Dense(3).init(rngs, rgb.reshape(rgb.shape[0], -1))
+
+
+def test_make_init_compiles_with_its_options_and_falls_back_without_them(monkeypatch):
+    """The init function is compiled at XLA's lowest back-end optimisation level (it runs once) with the values
+    of a plain jit; a backend that refuses the option gets its default compilation, with the same values."""
+    from prjax.train import steps
+
+    c = small_config()
+    key = jax.random.PRNGKey(3)
+    ref = jax.jit(lambda k: _TinyNet().init({"params": k}, jax.numpy.zeros((1, 4, 6, 3)), None, None, False))(key)
+    seen = []
+    real_compile = jax.stages.Lowered.compile
+
+    def compile_(self, compiler_options=None):
+        seen.append(compiler_options)
+        if compiler_options is not None and refuse:
+            raise RuntimeError("INVALID_ARGUMENT: unknown option")
+        return real_compile(self, compiler_options=compiler_options)
+
+    monkeypatch.setattr(jax.stages.Lowered, "compile", compile_)
+    for refuse in (False, True):
+        seen.clear()
+        got = steps.make_init(c, _TinyNet(), (4, 6))(key)
+        assert seen == ([steps.INIT_COMPILER_OPTIONS] if not refuse else [steps.INIT_COMPILER_OPTIONS, None])
+        for a, b in zip(jax.tree.leaves(got), jax.tree.leaves(ref)):
+            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-6, atol=1e-6)

@@ -3,10 +3,12 @@ config describes (:func:`load_checkpoint`, :func:`load_for_inference`); the slim
 from __future__ import annotations
 
 import dataclasses
+import functools
 import pathlib
 from typing import Any, Sequence
 
 import jax
+import ml_collections
 import numpy as np
 import orbax.checkpoint as ocp
 
@@ -98,6 +100,13 @@ def abstract_variables(model, model_config, h: int = 32, w: int = 32):
     return jax.eval_shape(lambda *a: model.init(jax.random.PRNGKey(0), *a, train=False), *args)
 
 
+@functools.lru_cache(maxsize=16)
+def _abstract_variables_of(model_config: ml_collections.FrozenConfigDict):
+    """:func:`abstract_variables` of the network ``model_config`` describes, traced once per process and config
+    (loading several checkpoints of one network checks them against the same shapes)."""
+    return abstract_variables(model_lib.build_model(model_config), model_config)
+
+
 def load_checkpoint(path, config=None, which: str = "best") -> Checkpoint:
     """Restore a network for inference.
 
@@ -144,7 +153,8 @@ def load_checkpoint(path, config=None, which: str = "best") -> Checkpoint:
     hint = (f" The config describes model.name={m.name!r}, num_planes={m.num_planes}, "
             f"guided_filter={m.guided_filter}; use the config the checkpoint was trained with "
             "(omit --config to use the run's config.json).")
-    check_tree(variables, dict(abstract_variables(model, m)), f"checkpoint {step_dir}", hint)
+    check_tree(variables, dict(_abstract_variables_of(ml_collections.FrozenConfigDict(m))), f"checkpoint {step_dir}",
+               hint)
     if step < 0 and "step" in state:
         step = int(np.asarray(state["step"]))
     variables = jax.tree.map(jax.numpy.asarray, variables)

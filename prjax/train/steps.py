@@ -49,8 +49,15 @@ def make_optimizer(optim_config, schedule: optax.Schedule) -> optax.GradientTran
 
 
 # ========================================================================= the steps
+# XLA's backend (LLVM) optimisation level for the init function: it runs once, and is mostly random-number
+# generation for 14.6 M parameters, whose code generation at the default level takes 2x as long (bench/RESULTS.md).
+INIT_COMPILER_OPTIONS = {"xla_backend_optimization_level": 0}
+
+
 def make_init(config, model, image_size):
-    """The jit-compiled ``key -> variables`` of ``model`` on a dummy batch of ``image_size`` (H, W)."""
+    """The compiled ``key -> variables`` of ``model`` on a dummy batch of ``image_size`` (H, W), compiled on
+    first call with :data:`INIT_COMPILER_OPTIONS` (the same values; plain ``jax.jit`` on a backend that
+    refuses the option)."""
     h, w = image_size
     rgb = jnp.zeros((1, h, w, 3), jnp.float32)
     sparse = jnp.zeros((1, h, w, 1), jnp.float32)
@@ -59,7 +66,18 @@ def make_init(config, model, image_size):
     def init(key):
         planes = model_lib.planes_for(sparse, config.model)
         return model.init({"params": key}, rgb, sparse, planes, train=False)
-    return init
+
+    compiled = []
+
+    def call(key):
+        if not compiled:
+            lowered = init.lower(key)
+            try:
+                compiled.append(lowered.compile(compiler_options=INIT_COMPILER_OPTIONS))
+            except Exception:  # noqa: BLE001 -- a backend without the option: its default compilation
+                compiled.append(lowered.compile())
+        return compiled[0](key)
+    return call
 
 
 def create_train_state(config, rng, model, tx, image_size, init=None) -> TrainState:
