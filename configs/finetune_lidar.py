@@ -56,10 +56,10 @@ def get_config():
 
     c.batch_size = 8
     c.data.train_size = 0
-    c.num_epochs = 60                          # 21 frames: 2 steps per epoch, 120 steps
+    c.num_epochs = 150                         # 21 frames: 2 steps per epoch, 300 steps (about 28 minutes)
     c.optim.lr = 2e-4
-    c.optim.decay_every_epochs = 30
-    c.eval_every_epochs = 20
+    c.optim.decay_every_epochs = 100
+    c.eval_every_epochs = 50
     c.num_val_pictures = 2
     c.log_every_steps = 10
     c.checkpoint_every_steps = 20

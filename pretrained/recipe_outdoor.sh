@@ -1,9 +1,9 @@
 #!/usr/bin/env bash
-# The shipped outdoor model from nothing, in two resumable stages (pretrained/outdoor/MODEL.md), about 1 h 45 min
+# The shipped outdoor model from nothing, in two resumable stages (pretrained/outdoor/MODEL.md), about 2 h
 # on 2 CPU cores: the synthetic street world with the real PandaSet training frames 00000-00020 of
 # ../shared/realdata mixed in, their forward LiDAR as target (runs/pretrain_outdoor, 1000 steps); then the same
 # PandaSet frames from their spinning LiDAR's scans alone, 20 % of the points held out as the target
-# (runs/outdoor_scans, 120 steps); the result is shipped to runs/outdoor_shipped.
+# (runs/outdoor_scans, 300 steps); the result is shipped to runs/outdoor_shipped.
 #   bash pretrained/recipe_outdoor.sh          (repository root; rerun it to resume after an interruption)
 set -euo pipefail
 cd "$(dirname "$0")/.."
