@@ -30,7 +30,7 @@ from ml_collections.config_flags import config_path, tuple_parser
 
 from prjax import pr
 from prjax.data import pipeline
-from prjax.data.sparse import PATTERNS
+from prjax.data.sparse import HOLDOUT_PATTERNS, PATTERNS
 from prjax.errors import ConfigError
 from prjax.losses import RESIDUAL_FROM_DEPTH, RESIDUAL_TARGETS
 from prjax.model import MODELS, PRIOR_FILLS
@@ -132,6 +132,9 @@ def base_config() -> ml_collections.ConfigDict:
     c.data.holdout_fraction = 0.0     # > 0: learn from scans alone: each training sample holds out this share of
                                       # its sparse points (seeded per frame and epoch) as its target, instead of
                                       # gt/; validation without gt/ scores held-out points as --holdout does
+    c.data.holdout_pattern = "points"  # the training targets of scans (also mix_holdout_fraction's): "points" (random,
+                                      # on the input's scan lines), "rows" (bands of image rows: between the
+                                      # lines) or "mixed" (either per sample); validation always holds out points
     # mixed training (prjax/data/pipeline.py Mixed): real frames of a folder added to the training split
     c.data.mix_path = ""              # a folder of RGB-D frames (rgb/, gt/, K.txt: as folder data; or scans: below)
     c.data.mix_frames = ()            # its frames to train on (names, ranges, globs; () = all)
@@ -404,6 +407,8 @@ def _check_data(d, need) -> None:
          f"data.depth_scale={d.depth_scale}: need a positive number (16-bit PNG value per metre)")
     need(d.resize_long_side >= 0, f"data.resize_long_side={d.resize_long_side}: need >= 0 (0 = native size)")
     need(0.0 <= d.mix_fraction < 1.0, f"data.mix_fraction={d.mix_fraction}: need a share in [0, 1)")
+    need(d.get("holdout_pattern", "points") in HOLDOUT_PATTERNS,
+         f"data.holdout_pattern={d.get('holdout_pattern')!r}: expected one of {HOLDOUT_PATTERNS}")
     for field in ("holdout_fraction", "mix_holdout_fraction"):
         need(0.0 <= d[field] < 1.0, f"data.{field}={d[field]}: need a fraction in [0, 1) (0 = train on gt/)")
     need(not d.holdout_fraction or d.dataset == "folder",

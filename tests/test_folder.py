@@ -2,9 +2,10 @@
 import cv2
 import numpy as np
 import pytest
+from hypothesis import given, settings, strategies as st
 
 from prjax.data.folder import FolderDataset, default_intrinsics, load_frame
-from prjax.errors import DataError
+from prjax.errors import DataError, UsageError
 from prjax.data.synthetic import render_frame
 
 
@@ -294,6 +295,56 @@ def test_holdout_scores_on_held_out_points():
     assert not np.array_equal(a["gt"], b["gt"])                           # seeded by frame
     with pytest.raises(ValueError, match="--holdout must be a fraction"):
         Holdout(One(), 1.0)
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 10_000), fraction=st.floats(0.05, 0.9), h=st.integers(2, 90))
+def test_row_holdout_takes_whole_bands_of_rows_and_partitions_the_points(seed, fraction, h):
+    from prjax.data.sparse import HOLDOUT_BAND_ROWS, holdout_rows_split
+
+    rng = np.random.default_rng(seed)
+    sp = np.where(rng.random((h, 30, 1)) < 0.1, rng.uniform(1, 60, (h, 30, 1)), 0).astype(np.float32)
+    rest, held = holdout_rows_split(sp, fraction, np.random.default_rng(seed + 1))
+    np.testing.assert_array_equal(rest + held, sp)                       # every point in exactly one of them
+    assert not ((rest > 0) & (held > 0)).any()
+    rows = (held > 0).any(axis=(1, 2))
+    assert not ((rest > 0).any(axis=(1, 2)) & rows).any()                # a held-out row keeps no input point
+    if (sp > 0).any():
+        assert (rest > 0).any()                                          # at least one point stays an input
+    if (sp > 0).sum() > 1 and h >= 2 * HOLDOUT_BAND_ROWS[1]:
+        assert rows.any()                                                # some band is held out
+    again = holdout_rows_split(sp, fraction, np.random.default_rng(seed + 1))
+    np.testing.assert_array_equal(again[1], held)                        # seeded
+
+
+def test_training_holdout_patterns_are_drawn_by_the_config():
+    from prjax.data.pipeline import Holdout
+    from prjax.data.sparse import holdout_draw
+
+    sp = np.zeros((64, 40, 1), np.float32)
+    sp[::3] = np.linspace(2, 9, 40)[None, :, None]                      # scan lines every 3rd row
+    rest, held = holdout_draw(sp, 0.2, np.random.default_rng(0), "points")
+    assert (held > 0).sum() == round(0.2 * (sp > 0).sum())
+    kinds = set()
+    for seed in range(12):                                               # "mixed": both kinds, per sample
+        _, held = holdout_draw(sp, 0.3, np.random.default_rng(seed), "mixed")
+        lines = (held > 0).any(axis=(1, 2))
+        kinds.add(bool(((held > 0).sum(axis=(1, 2))[lines] == 40).all()))
+    assert kinds == {True, False}
+
+    class One:
+        def __len__(self):
+            return 1
+
+        def get(self, i, epoch=0):
+            return {"rgb": np.zeros((64, 40, 3), np.float32), "sparse": sp, "gt": np.zeros_like(sp), "name": "a"}
+    h = Holdout(One(), 0.3, seed=2, per_epoch=True, pattern="rows")
+    a = h.get(0, epoch=1)
+    lines = (a["gt"] > 0).any(axis=(1, 2))
+    assert lines.any() and ((a["gt"] > 0).sum(axis=(1, 2))[lines] == 40).all()   # whole scan lines held out
+    np.testing.assert_array_equal(h.get(0, epoch=1)["gt"], a["gt"])      # resumable: same (frame, epoch) draw
+    with pytest.raises(UsageError, match="holdout pattern 'lines'"):
+        holdout_draw(sp, 0.2, np.random.default_rng(0), "lines")
 
 
 @pytest.mark.parametrize("npy", [False, True])

@@ -145,7 +145,8 @@ def test_a_folder_without_gt_is_refused_without_a_fraction(tmp_path):
         make_dataset(c.data, "train", 0)
     for fields, match in (({"holdout_fraction": 1.0}, r"data\.holdout_fraction=1\.0: need a fraction in \[0, 1\)"),
                           ({"mix_holdout_fraction": -0.1}, "data.mix_holdout_fraction=-0.1: need a fraction"),
-                          ({"dataset": "synthetic"}, "it needs data.dataset='folder'")):
+                          ({"dataset": "synthetic"}, "it needs data.dataset='folder'"),
+                          ({"holdout_pattern": "lines"}, "data.holdout_pattern='lines': expected one of")):
         bad = _data(root, **fields)
         with pytest.raises(ConfigError, match=match):
             validate_config(bad)
@@ -164,6 +165,9 @@ def test_mixed_in_scans_train_on_held_out_points(tmp_path):
     np.testing.assert_array_equal(s["sparse"] + s["gt"], window["sparse"])
     assert _n(s["gt"]) == round(0.3 * _n(window["sparse"])) and not ((s["sparse"] > 0) & (s["gt"] > 0)).any()
     assert ds.get(0)["name"].startswith("synthetic/")
+    c.data.holdout_pattern = "rows"                    # data.holdout_pattern reaches the mixed-in folder's targets
+    assert make_dataset(c.data, "train", 0).extra.pattern == "rows"
+    assert make_dataset(_data(tmp_path, holdout_pattern="rows").data, "train", 0).pattern == "rows"
 
 
 def test_the_linear_prior_is_interpolated_from_the_input_points_only(tmp_path):

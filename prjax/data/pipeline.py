@@ -50,7 +50,7 @@ from prjax.data import BATCH_KEYS, OPTIONAL_KEYS
 from prjax.data.folder import FolderDataset
 from prjax.data.kitti import KITTIDataset
 from prjax.data.nyu import NYUDataset
-from prjax.data.sparse import holdout_split
+from prjax.data.sparse import holdout_draw
 from prjax.data.street import StreetDataset
 from prjax.data.synthetic import SyntheticDataset
 from prjax.errors import DataError, UsageError
@@ -115,7 +115,7 @@ def _folder(c, split: str, seed: int):
     """The folder's split; a training split learns from its scans when ``data.holdout_fraction`` > 0
     (:func:`_scan_targets`)."""
     return _scan_targets(_folder_frames(c, split, seed), float(c.get("holdout_fraction", 0.0)),
-                         "holdout_fraction", split, seed)
+                         "holdout_fraction", split, seed, str(c.get("holdout_pattern", "points")))
 
 
 def _folder_frames(c, split: str, seed: int) -> FolderDataset:
@@ -135,16 +135,17 @@ def _folder_frames(c, split: str, seed: int) -> FolderDataset:
                          scale_flag=c.get("scale_flag", "--config.data.depth_scale"))
 
 
-def _scan_targets(ds: FolderDataset, fraction: float, field: str, split: str, seed: int):
+def _scan_targets(ds: FolderDataset, fraction: float, field: str, split: str, seed: int, pattern: str = "points"):
     """Learning from scans alone (``data.<field>`` = ``fraction`` > 0): every training sample of ``ds`` holds out
     a seeded ``fraction`` of its sparse points as its target, drawn per (seed, frame, epoch) after the crop and
-    flip (:class:`Holdout`, ``per_epoch``); the target replaces gt/ where the folder has one. Without gt/ and
+    flip (:class:`Holdout`, ``per_epoch``; ``pattern``: ``data.holdout_pattern``, points or bands of rows); the
+    target replaces gt/ where the folder has one. Without gt/ and
     without a fraction a training split has no target: one DataError line naming the setting. Validation
     splits are returned as they are (a training run wraps them: :func:`validation_targets`)."""
     if split != "train":
         return ds
     if fraction > 0:
-        return Holdout(ds, fraction, seed, per_epoch=True, field=f"data.{field}")
+        return Holdout(ds, fraction, seed, per_epoch=True, field=f"data.{field}", pattern=pattern)
     if not ds.has_gt:
         raise DataError(f"folder {ds.root} has no gt/ to train on: learn from its scans with "
                         f"--config.data.{field}=0.2 (a seeded 20% of each frame's points held out as its target)")
@@ -223,7 +224,7 @@ def _mix_folder(c, seed: int):
              train_frames=tuple(c.get("mix_frames", ())), val_frames=(),
              resize_long_side=int(c.get("mix_resize_long_side", 0)), scale_flag="--config.data.mix_depth_scale")
     return _scan_targets(_folder_frames(_Fields(m), "train", seed), float(c.get("mix_holdout_fraction", 0.0)),
-                         "mix_holdout_fraction", "train", seed)
+                         "mix_holdout_fraction", "train", seed, str(c.get("holdout_pattern", "points")))
 
 
 def _plain(c) -> dict:
@@ -306,14 +307,18 @@ class Holdout:
     Evaluation (``--holdout F``, and the validation of a run trained on scans alone): the draw depends on
     (seed, frame index) only, the same points in every evaluation. ``per_epoch`` (training,
     ``data.holdout_fraction``): on (seed, frame index, epoch), a new draw every epoch that a resumed run
-    repeats. ``field`` names the setting in the range error."""
+    repeats. ``field`` names the setting in the range error. ``pattern`` (training, ``data.holdout_pattern``):
+    ``points`` (the evaluation protocol), ``rows`` (whole bands of image rows, so the targets lie between the
+    input's scan lines: :func:`prjax.data.sparse.holdout_rows_split`) or ``mixed`` (per sample)."""
 
     TAG = 0x401D
 
-    def __init__(self, dataset, fraction: float, seed: int = 0, *, per_epoch: bool = False, field: str = "--holdout"):
+    def __init__(self, dataset, fraction: float, seed: int = 0, *, per_epoch: bool = False, field: str = "--holdout",
+                 pattern: str = "points"):
         if not 0.0 < float(fraction) < 1.0:
             raise UsageError(f"{field} must be a fraction in (0, 1), got {fraction}")
         self.dataset, self.fraction, self.seed, self.per_epoch = dataset, float(fraction), int(seed), bool(per_epoch)
+        self.pattern = str(pattern)
 
     def __len__(self) -> int:
         return len(self.dataset)
@@ -327,7 +332,7 @@ class Holdout:
         words = [self.seed, self.TAG, int(index)] + ([int(epoch)] if self.per_epoch else [])
         rng = np.random.default_rng(np.random.SeedSequence(words))
         s = dict(sample)
-        s["sparse"], s["gt"] = holdout_split(s["sparse"], self.fraction, rng)
+        s["sparse"], s["gt"] = holdout_draw(s["sparse"], self.fraction, rng, self.pattern)
         return s
 
 

@@ -239,3 +239,46 @@ def holdout_split(sparse: np.ndarray, fraction: float, rng: np.random.Generator)
         held[pick] = flat[pick]
     rest = np.where(held > 0, 0.0, flat).astype(np.float32)
     return rest.reshape(np.shape(sparse)), held.reshape(np.shape(sparse))
+
+
+HOLDOUT_PATTERNS = ("points", "rows", "mixed")
+HOLDOUT_BAND_ROWS = (4, 16)     # the row bands of the "rows" pattern: heights drawn in [4, 16] pixel rows
+
+
+def holdout_rows_split(sparse: np.ndarray, fraction: float, rng: np.random.Generator,
+                       band_rows=HOLDOUT_BAND_ROWS) -> tuple[np.ndarray, np.ndarray]:
+    """(input, held out) of a sparse map, whole bands of image rows held out: the rows are cut into bands of one
+    height drawn in ``band_rows`` (a random phase), each band is held out with probability ``fraction`` (at least
+    one band when the map has two or more), and every point of a held-out band leaves the input. A scan's lines
+    run across the image, so the targets lie *between* the input's remaining scan lines, where
+    :func:`holdout_split`'s random points never do (they share their neighbours' lines). At least one point
+    stays in the input: a draw that would hold out every point keeps the input's band with the most points."""
+    sp = np.asarray(sparse, np.float32)
+    h = sp.shape[0]
+    height = int(rng.integers(int(band_rows[0]), int(band_rows[1]) + 1))
+    band = (np.arange(h) + int(rng.integers(height))) // height
+    n_bands = int(band[-1]) + 1
+    pick = rng.random(n_bands) < float(fraction)
+    if n_bands > 1 and not pick.any():
+        pick[int(rng.integers(n_bands))] = True
+    held_rows = pick[band].reshape((h,) + (1,) * (sp.ndim - 1))
+    valid = sp > 0
+    if valid.any() and not (valid & ~held_rows).any():      # every point in a held-out band: keep one band
+        per_band = np.bincount(band, weights=valid.reshape(h, -1).sum(1), minlength=n_bands)
+        pick[int(np.argmax(per_band))] = False
+        held_rows = pick[band].reshape(held_rows.shape)
+    held = np.where(held_rows, sp, 0.0).astype(np.float32)
+    rest = np.where(held_rows, 0.0, sp).astype(np.float32)
+    return rest, held
+
+
+def holdout_draw(sparse: np.ndarray, fraction: float, rng: np.random.Generator,
+                 pattern: str = "points") -> tuple[np.ndarray, np.ndarray]:
+    """A training sample's held-out target (``data.holdout_pattern``): ``points`` (:func:`holdout_split`, the
+    protocol of ``--holdout``), ``rows`` (:func:`holdout_rows_split`) or ``mixed`` (either, with probability 1/2
+    per sample; the choice is the first draw from ``rng``)."""
+    if pattern not in HOLDOUT_PATTERNS:
+        raise UsageError(f"holdout pattern {pattern!r}: expected one of {HOLDOUT_PATTERNS}")
+    if pattern == "mixed":
+        pattern = HOLDOUT_PATTERNS[int(rng.integers(2))]
+    return (holdout_rows_split if pattern == "rows" else holdout_split)(sparse, fraction, rng)
