@@ -20,6 +20,7 @@ import report_outdoor as ro  # noqa: E402
 
 from prjax import baselines as bl, enable_compilation_cache, evaluate as ev  # noqa: E402
 from prjax.checkpoint import load_checkpoint  # noqa: E402
+from prjax.metrics import depth_metrics  # noqa: E402
 from prjax.model import inference_fn  # noqa: E402
 
 KEYS = ("depth", "pr_depth", "gate", "planes", "plane_index", "residual")
@@ -53,13 +54,11 @@ def main(argv=None) -> int:
         scores, gates = {}, []
         for i in range(len(ds)):
             s = ds.get(i)
-            gt = s["gt"][..., 0]
-            m = gt > 0
             cand, g = variants(fn, ck.variables, s)
-            gates.append(float(g[m].mean()))
+            gates.append(float(g[s["gt"][..., 0] > 0].mean()))
             for name, pred in cand.items():
-                e = (pred - gt)[m]
-                scores.setdefault(name, []).append((np.sqrt(np.mean(e ** 2)), np.mean(np.abs(e))))
+                r = depth_metrics(pred[None, ..., None], s["gt"][None])
+                scores.setdefault(name, []).append((float(r["rmse"][0]), float(r["mae"][0])))
         mean = {k: np.mean(v, axis=0) for k, v in scores.items()}
         print(f"{key} (mean gate on scored pixels {np.mean(gates):.3f})")
         for name, (rmse, mae) in mean.items():

@@ -114,8 +114,7 @@ def _kitti(c, split: str, seed: int):
 def _folder(c, split: str, seed: int):
     """The folder's split; a training split learns from its scans when ``data.holdout_fraction`` > 0
     (:func:`_scan_targets`)."""
-    return _scan_targets(_folder_frames(c, split, seed), float(c.get("holdout_fraction", 0.0)),
-                         "holdout_fraction", split, seed, str(c.get("holdout_pattern", "points")))
+    return _scan_targets(_folder_frames(c, split, seed), c, "holdout_fraction", split, seed)
 
 
 def _folder_frames(c, split: str, seed: int) -> FolderDataset:
@@ -135,17 +134,19 @@ def _folder_frames(c, split: str, seed: int) -> FolderDataset:
                          scale_flag=c.get("scale_flag", "--config.data.depth_scale"))
 
 
-def _scan_targets(ds: FolderDataset, fraction: float, field: str, split: str, seed: int, pattern: str = "points"):
-    """Learning from scans alone (``data.<field>`` = ``fraction`` > 0): every training sample of ``ds`` holds out
-    a seeded ``fraction`` of its sparse points as its target, drawn per (seed, frame, epoch) after the crop and
-    flip (:class:`Holdout`, ``per_epoch``; ``pattern``: ``data.holdout_pattern``, points or bands of rows); the
-    target replaces gt/ where the folder has one. Without gt/ and
+def _scan_targets(ds: FolderDataset, c, field: str, split: str, seed: int):
+    """Learning from scans alone (data config ``c``'s ``<field>`` = F > 0): every training sample of ``ds`` holds
+    out a seeded F of its sparse points as its target, drawn per (seed, frame, epoch) after the crop and flip
+    (:class:`Holdout`, ``per_epoch``; ``c.holdout_pattern``: points or bands of rows); the target replaces gt/
+    where the folder has one. Without gt/ and
     without a fraction a training split has no target: one DataError line naming the setting. Validation
     splits are returned as they are (a training run wraps them: :func:`validation_targets`)."""
     if split != "train":
         return ds
+    fraction = float(c.get(field, 0.0))
     if fraction > 0:
-        return Holdout(ds, fraction, seed, per_epoch=True, field=f"data.{field}", pattern=pattern)
+        return Holdout(ds, fraction, seed, per_epoch=True, field=f"data.{field}",
+                       pattern=str(c.get("holdout_pattern", "points")))
     if not ds.has_gt:
         raise DataError(f"folder {ds.root} has no gt/ to train on: learn from its scans with "
                         f"--config.data.{field}=0.2 (a seeded 20% of each frame's points held out as its target)")
@@ -223,8 +224,7 @@ def _mix_folder(c, seed: int):
     m.update(dataset="folder", path=c.mix_path, depth_scale=float(c.get("mix_depth_scale", 1000.0)),
              train_frames=tuple(c.get("mix_frames", ())), val_frames=(),
              resize_long_side=int(c.get("mix_resize_long_side", 0)), scale_flag="--config.data.mix_depth_scale")
-    return _scan_targets(_folder_frames(_Fields(m), "train", seed), float(c.get("mix_holdout_fraction", 0.0)),
-                         "mix_holdout_fraction", "train", seed, str(c.get("holdout_pattern", "points")))
+    return _scan_targets(_folder_frames(_Fields(m), "train", seed), c, "mix_holdout_fraction", "train", seed)
 
 
 def _plain(c) -> dict:
