@@ -56,7 +56,6 @@ def eval_config(ck, root: pathlib.Path, spec: dict):
                                  (), spec["depth_scale"])
     if "val_frames" in spec:
         cfg.data.train_frames, cfg.data.val_frames = (), spec["val_frames"]
-    cfg.seed = 0                # the held-out points (kitti_scans) are drawn from it: the same for every checkpoint
     return cfg
 
 

@@ -223,13 +223,14 @@ class _Subset:
 def make_eval_dataset(cfg, max_images: int = 0, holdout: float = 0.0):
     """The evaluation split of ``cfg.data`` (:func:`prjax.data.pipeline.make_dataset`, split "val");
     ``holdout`` > 0: scored on that fraction of each frame's points, held out of its input
-    (:class:`prjax.data.pipeline.Holdout`)."""
+    (:class:`prjax.data.pipeline.Holdout`, drawn with its evaluation seed, not the checkpoint's: every
+    checkpoint is scored on the same points)."""
     d = cfg.data
     ds = pipeline.make_dataset(d, "val", cfg.seed, scale_flag="--depth_scale")   # evaluate's, robustness's option
     if len(ds) == 0:
         raise DataError(f"the {d.dataset} evaluation split is empty")
     if holdout:
-        ds = pipeline.Holdout(ds, holdout, cfg.seed)
+        ds = pipeline.Holdout(ds, holdout)
     return _Subset(ds, max_images) if max_images and max_images > 0 else ds
 
 

@@ -81,14 +81,29 @@ def test_the_draw_is_seeded_by_frame_and_epoch_and_validation_by_frame(tmp_path)
     np.testing.assert_array_equal(a["sparse"] + a["gt"], b["sparse"] + b["gt"])     # the same window ...
     assert not np.array_equal(a["gt"], b["gt"]) and _n(a["gt"]) == _n(b["gt"])       # ... another draw
     assert not np.array_equal(make_dataset(c.data, "train", 8).get(1, 2)["gt"], a["gt"])   # the seed
-    val = validation_targets(c.data, make_dataset(c.data, "val", 7), 7)
+    val = validation_targets(c.data, make_dataset(c.data, "val", 7))
     assert isinstance(val, Holdout) and not val.per_epoch
     v0, v5 = val.get(0, 0), val.get(0, 5)
     np.testing.assert_array_equal(v0["gt"], v5["gt"])
     assert _n(v0["gt"]) == round(0.2 * _n(v0["sparse"] + v0["gt"])) > 0
     with_gt = _scans(tmp_path / "with_gt", gt=True)                  # a folder with gt/ validates on gt/
     vds = make_dataset(_data(with_gt).data, "val", 7)
-    assert validation_targets(_data(with_gt).data, vds, 7) is vds
+    assert validation_targets(_data(with_gt).data, vds) is vds
+
+
+def test_evaluation_scores_the_same_points_whatever_the_run_seed(tmp_path):
+    """evaluate --holdout (make_eval_dataset) and a scans run's validation draw the same held-out points as each
+    other, and for checkpoints trained with different seeds: their scores compare."""
+    from prjax.evaluate import make_eval_dataset
+    c = _data(_scans(tmp_path), augment=False)
+    draws = []
+    for seed in (0, 7):
+        c.seed = seed
+        draws += [make_eval_dataset(c, holdout=0.2).get(0)["gt"],
+                  validation_targets(c.data, make_dataset(c.data, "val", seed)).get(0, 3)["gt"]]
+    assert _n(draws[0]) == round(0.2 * _n(make_dataset(c.data, "val", 0).get(0)["sparse"])) > 0
+    for d in draws[1:]:
+        np.testing.assert_array_equal(d, draws[0])
 
 
 def test_resume_draws_the_same_batches(tmp_path):

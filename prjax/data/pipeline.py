@@ -153,13 +153,14 @@ def _scan_targets(ds: FolderDataset, c, field: str, split: str, seed: int):
     return ds
 
 
-def validation_targets(data_config, val_ds, seed: int):
+def validation_targets(data_config, val_ds):
     """The validation split of a training run: a folder without gt/ learnt from its scans
     (``data.holdout_fraction`` > 0) is scored by the protocol of ``--holdout``, :class:`Holdout` with that
-    fraction seeded by (seed, frame), the same points in every evaluation; anything else as it is."""
+    fraction and its evaluation seed: the points ``evaluate.py --holdout`` scores, whatever the run's seed;
+    anything else as it is."""
     fraction = float(data_config.get("holdout_fraction", 0.0))
     if fraction > 0 and not getattr(val_ds, "has_gt", True):
-        return Holdout(val_ds, fraction, seed, field="data.holdout_fraction")
+        return Holdout(val_ds, fraction, field="data.holdout_fraction")
     return val_ds
 
 
@@ -305,15 +306,17 @@ class Holdout:
     without ground truth. It applies to the samples as ``dataset`` gives them (after their crop and flip).
 
     Evaluation (``--holdout F``, and the validation of a run trained on scans alone): the draw depends on
-    (seed, frame index) only, the same points in every evaluation. ``per_epoch`` (training,
+    (seed, frame index) only, with the default seed ``EVAL_SEED``: the same points in every evaluation, for
+    every checkpoint (whatever seed it was trained with). ``per_epoch`` (training,
     ``data.holdout_fraction``): on (seed, frame index, epoch), a new draw every epoch that a resumed run
     repeats. ``field`` names the setting in the range error. ``pattern`` (training, ``data.holdout_pattern``):
     ``points`` (the evaluation protocol), ``rows`` (whole bands of image rows, so the targets lie between the
     input's scan lines: :func:`prjax.data.sparse.holdout_rows_split`) or ``mixed`` (per sample)."""
 
     TAG = 0x401D
+    EVAL_SEED = 0
 
-    def __init__(self, dataset, fraction: float, seed: int = 0, *, per_epoch: bool = False, field: str = "--holdout",
+    def __init__(self, dataset, fraction: float, seed: int = EVAL_SEED, *, per_epoch: bool = False, field: str = "--holdout",
                  pattern: str = "points"):
         if not 0.0 < float(fraction) < 1.0:
             raise UsageError(f"{field} must be a fraction in (0, 1), got {fraction}")

@@ -26,7 +26,7 @@ def _make_data(config, shard_index: int, shard_count: int):
     local_batch = config.batch_size // shard_count
     train_ds = pipeline.make_dataset(config.data, "train", config.seed)
     val_ds = pipeline.make_dataset(config.data, "val", config.seed)
-    val_ds = pipeline.validation_targets(config.data, val_ds, config.seed)    # scans alone: held-out points
+    val_ds = pipeline.validation_targets(config.data, val_ds)    # scans alone: --holdout's points
     # the host's linear prior, as at inference, from the input points (after any hold-out: wrapped outside it)
     if config.model.get("prior_fill", "pushpull") == "linear":
         train_ds, val_ds = pipeline.LinearPrior(train_ds), pipeline.LinearPrior(val_ds)
