@@ -27,8 +27,8 @@ out a seeded F of its sparse points as its target and feeds the rest as its inpu
 pixels (gt = 0 counts for nothing). A folder with ``gt/`` (a second sensor) trains on gt/ when F = 0
 and on the held-out points when F > 0; a folder without gt/ and F = 0 cannot train (a DataError naming
 the setting). Validation without gt/ is ``--holdout F``'s protocol (seeded by the frame alone, the same
-points every time and for every run), and so is the linear interpolation it reports. What this supervision cannot
-teach: the held-out points lie on the same scan lines as the input, so the network is never scored
+points every time and for every run), and so is the linear interpolation it reports. What this
+supervision cannot teach: the held-out points lie on the same scan lines as the input, so the network is never scored
 between scan lines or where the LiDAR never reaches (sky, the top of the frame), and a scan's own
 errors (background points showing through near edges, seen from the LiDAR's other viewpoint) are
 targets too.

@@ -316,8 +316,8 @@ class Holdout:
     TAG = 0x401D
     EVAL_SEED = 0
 
-    def __init__(self, dataset, fraction: float, seed: int = EVAL_SEED, *, per_epoch: bool = False, field: str = "--holdout",
-                 pattern: str = "points"):
+    def __init__(self, dataset, fraction: float, seed: int = EVAL_SEED, *, per_epoch: bool = False,
+                 field: str = "--holdout", pattern: str = "points"):
         if not 0.0 < float(fraction) < 1.0:
             raise UsageError(f"{field} must be a fraction in (0, 1), got {fraction}")
         self.dataset, self.fraction, self.seed, self.per_epoch = dataset, float(fraction), int(seed), bool(per_epoch)
