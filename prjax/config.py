@@ -150,6 +150,7 @@ def base_config() -> ml_collections.ConfigDict:
     c.data.clutter = False            # indoor rooms 2-10 m deep, more objects, wall furniture, fBm and decal textures
     c.data.rgb_dropout = 0.0          # probability that a training frame's RGB is blanked (flat grey)
     c.data.zoom_range = (1.0, 1.0)    # training focal length x a factor in [lo, hi] (log-uniform): crops of larger images
+                                      # (folder frames: resized, a scan's points kept, so < 1 makes them denser)
     c.data.street_cameras = ()        # outdoor: street windows seen by these rigs' cameras and LiDARs, "kitti" |
                                       # "pandaset" (prjax/data/street.py: parallax, missing returns, beam layouts)
     c.data.augment = True             # training augmentation (each part below switchable)

@@ -50,7 +50,7 @@ from prjax import portable
 from prjax import pr
 from prjax import prior as prior_lib
 from prjax.baselines import linear_fill
-from prjax.data.io import working_size
+from prjax.data.io import resize_points, working_size
 from prjax.layers import ConvBNReLU, DeconvBNReLU, ResNet18Encoder, check_conv_impl, conv_init
 
 OUTPUT_KEYS = ("depth", "logits", "refined_logits", "probabilities", "confidence", "plane_index", "residual",
@@ -356,21 +356,12 @@ def prior_dense_for(sparse) -> np.ndarray:
 
 def resize_inputs(rgb, sparse, size):
     """(B, H, W, 3) RGB (area average) and (B, H, W, 1) sparse points (each point to the working pixel
-    it falls in, points sharing a pixel averaged: no point is invented) at ``size`` = (h, w)."""
+    it falls in, points sharing a pixel averaged: no point is invented; :func:`prjax.data.io.resize_points`)
+    at ``size`` = (h, w)."""
     h, w = size
-    rgb = np.asarray(rgb, np.float32)
-    sp = np.asarray(sparse, np.float32)[..., 0]
-    b, H, W = sp.shape
-    small_rgb = np.stack([cv2.resize(x, (w, h), interpolation=cv2.INTER_AREA) for x in rgb])
-    ys, xs = np.arange(H) * h // H, np.arange(W) * w // W
-    cell = (ys[:, None] * w + xs[None, :]).ravel()
-    small = np.zeros((b, h * w), np.float64)
-    for i in range(b):
-        valid = sp[i].ravel() > 0
-        total = np.bincount(cell[valid], weights=sp[i].ravel()[valid], minlength=h * w)
-        count = np.bincount(cell[valid], minlength=h * w)
-        small[i] = np.where(count > 0, total / np.maximum(count, 1), 0.0)
-    return small_rgb.reshape(b, h, w, 3), small.reshape(b, h, w, 1).astype(np.float32)
+    small_rgb = np.stack([cv2.resize(x, (w, h), interpolation=cv2.INTER_AREA) for x in np.asarray(rgb, np.float32)])
+    small = np.stack([resize_points(s[..., 0], (h, w)) for s in np.asarray(sparse, np.float32)])
+    return small_rgb, small[..., None]
 
 
 def resize_outputs(out: dict, size) -> dict:

@@ -397,3 +397,51 @@ def test_a_dangling_symlink_is_named_as_one(tmp_path):
     gt.symlink_to(tmp_path / "gone.png")
     with pytest.raises(DataError, match=f"file {gt} is a dangling symbolic link to {tmp_path / 'gone.png'}"):
         FolderDataset(tmp_path / "rec", depth_scale=1000.0, sparse="uniform")
+
+
+# ============================================================ resizing and zooming a folder of scans
+def _points_at(sparse, size):
+    """An independent per-point reference of prjax.data.io.resize_points: each point to its cell, averaged."""
+    H, W = sparse.shape
+    cells = {}
+    for y, x in zip(*np.nonzero(sparse)):
+        cells.setdefault((y * size[0] // H, x * size[1] // W), []).append(sparse[y, x])
+    out = np.zeros(size, np.float32)
+    for (y, x), v in cells.items():
+        out[y, x] = np.mean(v)
+    return out
+
+
+def test_a_scan_keeps_its_points_when_its_frame_is_resized_or_zoomed(tmp_path):
+    rgb, sparse, depth, _ = _frame(80, 120)
+    _write(tmp_path, "f0", rgb, sparse, depth)
+    K = FolderDataset(tmp_path).get(0)["K"]                              # no K.txt: the default
+    sparse = np.round(sparse * 256) / 256                                # as stored
+    small = _points_at(sparse, (40, 60))
+    nearest = cv2.resize(sparse, (60, 40), interpolation=cv2.INTER_NEAREST)
+    assert (small > 0).sum() > 2 * (nearest > 0).sum()                   # shrinking makes a scan denser
+    got = FolderDataset(tmp_path, long_side=60).get(0)
+    np.testing.assert_allclose(got["sparse"][..., 0], small, rtol=1e-6)
+    np.testing.assert_allclose(got["K"][0, 0], K[0, 0] / 2, rtol=1e-5)
+    # a zoom of 0.5 with a window of the whole zoomed frame: the same frame, drawn for training
+    args = dict(train=True, augment=True, aug_flip=False, aug_color=False, height=40, width=60)
+    z = FolderDataset(tmp_path, zoom_range=(0.5, 0.5), **args).get(0, 3)
+    np.testing.assert_allclose(z["sparse"][..., 0], small, rtol=1e-6)
+    np.testing.assert_allclose(z["K"], got["K"], rtol=1e-6)
+    np.testing.assert_array_equal(z["gt"][..., 0], cv2.resize(np.round(depth * 256) / 256, (60, 40),
+                                                              interpolation=cv2.INTER_NEAREST))   # depth unchanged
+    ds = FolderDataset(tmp_path, zoom_range=(0.5, 1.0), **args)
+    fx = [ds.get(0, e)["K"][0, 0] for e in range(6)]
+    assert ds.get(0, 2)["K"][0, 0] == fx[2] and len(set(fx)) > 3        # per (frame, epoch), resumable
+    assert K[0, 0] * 0.49 <= min(fx) and max(fx) <= K[0, 0] * 1.01
+    assert FolderDataset(tmp_path, zoom_range=(0.5, 1.0), **dict(args, augment=False)).get(0, 2)["K"][0, 0] \
+        == FolderDataset(tmp_path, **dict(args, augment=False)).get(0, 2)["K"][0, 0]   # no augmentation: no zoom
+    with pytest.raises(DataError, match=r"zoom_range=\(1.0, 0.5\)"):
+        FolderDataset(tmp_path, zoom_range=(1.0, 0.5))
+    from prjax.config import base_config
+    from prjax.data.pipeline import make_dataset
+    c = base_config()
+    c.data.update_from_flattened_dict({"dataset": "folder", "path": str(tmp_path), "train_frames": ("f0",),
+                                       "val_frames": ("f0",), "height": 40, "width": 60, "aug_flip": False,
+                                       "aug_color": False, "zoom_range": (0.5, 0.5)})
+    np.testing.assert_allclose(make_dataset(c.data, "train", 0).get(0, 0)["K"], got["K"], rtol=1e-6)

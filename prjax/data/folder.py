@@ -42,7 +42,11 @@ Training augmentation (``augment``, the paper's NYU recipe after sparse-to-dense
 a random window of (height, width), horizontal flip, colour jitter; each switchable. With a given
 ``sparse/`` map only the flip and an integer crop apply (a resampled map would invent points).
 ``long_side`` > 0 first resizes every frame so its long side has that many pixels (RGB area,
-depth nearest, K scaled), e.g. to train at the working size of ``model.inference_max_side``.
+ground truth nearest, each sparse point to the pixel it falls in, K scaled), e.g. to train at the working
+size of ``model.inference_max_side``. ``zoom_range=(lo, hi)`` (training with ``augment``) then resizes each
+frame by a factor drawn log-uniform in [lo, hi] per (frame, epoch), the same way: the focal length times the
+factor, depth unchanged, a scan's points kept, so a zoom below 1 makes the input denser (another rig's
+camera and LiDAR resolution).
 
 Depth PNGs are 16-bit, metres = value / ``depth_scale`` (256 as KITTI; 1000 for
 millimetre PNGs); ``.npy`` files hold float metres (NaN / inf read as 0).  0 = no
@@ -301,7 +305,7 @@ class FolderDataset:
                  sparse: str = "given", num_sparse: int = 500, density_range=(0.0, 0.0), patterns=("uniform",),
                  eval_pattern: str = "uniform", long_side: int = 0, augment: bool = False,
                  aug_scale: bool = True, aug_rotate: bool = True, aug_flip: bool = True, aug_color: bool = True,
-                 scale_flag: str = units.DEFAULT_FLAG):
+                 zoom_range=(1.0, 1.0), scale_flag: str = units.DEFAULT_FLAG):
         self.root = absolute(path)
         if not self.root.is_dir():
             raise DataError(not_found(self.root, "folder"))
@@ -350,6 +354,9 @@ class FolderDataset:
         self.eval_pattern, self.long_side = eval_pattern, int(long_side or 0)
         self.augment = bool(augment) and self.train
         self.aug = dict(scale=bool(aug_scale), rotate=bool(aug_rotate), flip=bool(aug_flip), color=bool(aug_color))
+        self.zoom_range = tuple(float(z) for z in zoom_range)
+        if not (len(self.zoom_range) == 2 and 0 < self.zoom_range[0] <= self.zoom_range[1]):
+            raise DataError(f"zoom_range={tuple(zoom_range)}: need (lo, hi) with 0 < lo <= hi")
         if self.draw and self.num_sparse <= 0 and not (self.train and self.density_range[1] > 0):
             raise DataError(f"drawing the sparse input needs num_sparse > 0, got {num_sparse}")
         if check_depth_units:
@@ -382,8 +389,12 @@ class FolderDataset:
         name = self.name(index)
         if self.long_side:
             size = working_size(*gt.shape, self.long_side)
-            rgb, maps, K = resize_frame(rgb, [gt] if sparse is None else [gt, sparse], K, size)
-            gt, sparse = maps[0], (None if sparse is None else maps[1])
+            rgb, gt, sparse, K = resize_frame(rgb, gt, K, size, sparse)
+        if self.train and self.augment and self.zoom_range != (1.0, 1.0):
+            zrng = np.random.default_rng(np.random.SeedSequence([self.seed, 6, int(index), int(epoch)]))
+            zoom = float(np.exp(zrng.uniform(*np.log(self.zoom_range))))
+            size = tuple(max(1, int(round(n * zoom))) for n in gt.shape)
+            rgb, gt, sparse, K = resize_frame(rgb, gt, K, size, sparse)
         h, w = gt.shape
         H, W = int(self.height or h), int(self.width or w)
         if self.train:

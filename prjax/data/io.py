@@ -261,17 +261,33 @@ def working_size(h: int, w: int, max_side: int) -> tuple[int, int]:
     return max(4, int(round(h * f / 4)) * 4), max(4, int(round(w * f / 4)) * 4)
 
 
-def resize_frame(rgb: np.ndarray, depth_maps, K: np.ndarray, size) -> tuple:
-    """(rgb, [depth maps], K) resized to ``size`` = (h, w): RGB area-averaged when shrinking (bilinear when
-    growing), depth maps nearest neighbour (holes and edges are not blended), K scaled (pixel centres)."""
+def resize_points(sparse: np.ndarray, size) -> np.ndarray:
+    """An (H, W) map of sparse points at ``size`` = (h, w): each point to the pixel it falls in, points
+    sharing a pixel averaged. No point is lost or invented (a nearest-neighbour resize drops the points
+    between its samples: shrinking a scan would keep its density instead of raising it)."""
+    sp = np.asarray(sparse, np.float32)
+    H, W = sp.shape
+    h, w = int(size[0]), int(size[1])
+    cell = ((np.arange(H) * h // H)[:, None] * w + (np.arange(W) * w // W)[None, :]).ravel()
+    valid = sp.ravel() > 0
+    total = np.bincount(cell[valid], weights=sp.ravel()[valid], minlength=h * w)
+    count = np.bincount(cell[valid], minlength=h * w)
+    return np.where(count > 0, total / np.maximum(count, 1), 0.0).reshape(h, w).astype(np.float32)
+
+
+def resize_frame(rgb: np.ndarray, gt: np.ndarray, K: np.ndarray, size, sparse=None) -> tuple:
+    """(rgb, gt, sparse, K) resized to ``size`` = (h, w): RGB area-averaged when shrinking (bilinear when
+    growing), the ground truth nearest neighbour (holes and edges are not blended), the sparse points
+    (None: none) each to the pixel it falls in (:func:`resize_points`), K scaled (pixel centres)."""
     h0, w0 = rgb.shape[:2]
     h, w = int(size[0]), int(size[1])
     if (h, w) == (h0, w0):
-        return rgb, list(depth_maps), K
+        return rgb, gt, sparse, K
     shrink = h * w < h0 * w0
     rgb = cv2.resize(rgb, (w, h), interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
-    depth_maps = [cv2.resize(d, (w, h), interpolation=cv2.INTER_NEAREST) for d in depth_maps]
-    return rgb, depth_maps, scale_intrinsics(K, w / w0, h / h0)
+    gt = cv2.resize(gt, (w, h), interpolation=cv2.INTER_NEAREST)
+    sparse = None if sparse is None else resize_points(sparse, (h, w))
+    return rgb, gt, sparse, scale_intrinsics(K, w / w0, h / h0)
 
 
 def scale_rotate_crop(rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, size, scale: float = 1.0,

@@ -131,6 +131,7 @@ def _folder_frames(c, split: str, seed: int) -> FolderDataset:
                          eval_pattern=c.get("eval_pattern", "uniform"), long_side=int(c.get("resize_long_side", 0)),
                          augment=aug["augment"], aug_scale=aug["aug_scale"], aug_rotate=aug["aug_rotate"],
                          aug_flip=aug["aug_flip"], aug_color=aug["aug_color"],
+                         zoom_range=tuple(c.get("zoom_range", (1.0, 1.0))),
                          scale_flag=c.get("scale_flag", "--config.data.depth_scale"))
 
 
