@@ -4,9 +4,10 @@
 
 As given, it fine-tunes ``pretrained/outdoor`` on the PandaSet training frames of ../shared/realdata
 (00000-00020) from their spinning LiDAR's ``sparse/`` alone: every training sample is a 128x256 window of a
-native-size frame whose points are split, anew for every (frame, epoch), into the input (80 %) and the
-target (the held-out 20 %, ``data.holdout_fraction``); the loss counts only the held-out points. The
-folder's ``gt/`` (a second LiDAR) is not trained on; it scores the validation frames 00021-00027.
+frame resized by a factor of 0.5-1.5 (``data.zoom_range``: the scan's points kept, so it gets denser or
+sparser, as other rigs' scans are), whose points are split, anew for every (frame, epoch), into the input
+(80 %) and the target (the held-out 20 %, ``data.holdout_fraction``); the loss counts only the held-out
+points. The folder's ``gt/`` (a second LiDAR) is not trained on; it scores the validation frames 00021-00027.
 
 What held-out points cannot teach: they lie on the input's own scan lines, so the network is never scored
 between the lines or where the LiDAR never reaches, and a scan's own errors (points that show through near
@@ -50,6 +51,8 @@ def get_config():
     c.data.holdout_fraction = 0.2              # the target: 20 % of each window's points, held out of its input
     c.data.height = 128                        # random training windows of the native frames
     c.data.width = 256
+    c.data.zoom_range = (0.5, 1.5)             # each frame resized by 0.5-1.5 first, every point kept: scans up to
+                                               # 4x denser or 2.25x sparser than the rig's (RESEARCH.md O12-O13)
     c.data.num_workers = 2
     c.data.prefetch = 4
     c.data.val_size = 0
