@@ -49,7 +49,7 @@ def get_config():
     c.data.val_frames = ("00021-00027",)
     c.data.sparse = "given"                    # the scans in sparse/
     c.data.holdout_fraction = 0.2              # the target: 20 % of each window's points, held out of its input
-    c.data.height = 128                        # random training windows of the native frames
+    c.data.height = 128                        # random training windows of the (zoomed) frames
     c.data.width = 256
     c.data.zoom_range = (0.5, 1.5)             # each frame resized by 0.5-1.5 first, every point kept: scans up to
                                                # 4x denser or 2.25x sparser than the rig's (RESEARCH.md O12-O13)

@@ -436,6 +436,9 @@ def test_a_scan_keeps_its_points_when_its_frame_is_resized_or_zoomed(tmp_path):
     assert K[0, 0] * 0.49 <= min(fx) and max(fx) <= K[0, 0] * 1.01
     assert FolderDataset(tmp_path, zoom_range=(0.5, 1.0), **dict(args, augment=False)).get(0, 2)["K"][0, 0] \
         == FolderDataset(tmp_path, **dict(args, augment=False)).get(0, 2)["K"][0, 0]   # no augmentation: no zoom
+    with pytest.raises(DataError, match=r"f0 \(30x20 after a zoom of 0.25 \(data.zoom_range=\(0.25, 0.25\)\)\) is "
+                                         r"smaller than the training crop 60x40"):
+        FolderDataset(tmp_path, zoom_range=(0.25, 0.25), **args).get(0, 0)
     with pytest.raises(DataError, match=r"zoom_range=\(1.0, 0.5\)"):
         FolderDataset(tmp_path, zoom_range=(1.0, 0.5))
     from prjax.config import base_config

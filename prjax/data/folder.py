@@ -390,11 +390,13 @@ class FolderDataset:
         if self.long_side:
             size = working_size(*gt.shape, self.long_side)
             rgb, gt, sparse, K = resize_frame(rgb, gt, K, size, sparse)
+        zoomed = ""
         if self.train and self.augment and self.zoom_range != (1.0, 1.0):
             zrng = np.random.default_rng(np.random.SeedSequence([self.seed, 6, int(index), int(epoch)]))
             zoom = float(np.exp(zrng.uniform(*np.log(self.zoom_range))))
             size = tuple(max(1, int(round(n * zoom))) for n in gt.shape)
             rgb, gt, sparse, K = resize_frame(rgb, gt, K, size, sparse)
+            zoomed = f" after a zoom of {zoom:.2f} (data.zoom_range={self.zoom_range})"
         h, w = gt.shape
         H, W = int(self.height or h), int(self.width or w)
         if self.train:
@@ -407,7 +409,7 @@ class FolderDataset:
             angle = rng.uniform(-AUG_ROTATE, AUG_ROTATE) if self.aug["rotate"] and not given else 0.0
             flip = bool(rng.random() < 0.5) if self.aug["flip"] else False
             if H > h or W > w:
-                raise DataError(f"frame {name} ({w}x{h}) is smaller than the training crop {W}x{H} (W x H)")
+                raise DataError(f"frame {name} ({w}x{h}{zoomed}) is smaller than the training crop {W}x{H} (W x H)")
             hw, ww = (H - 1) / (2 * s), (W - 1) / (2 * s)        # half the window, in source pixels
             centre = (rng.uniform(ww, max(ww, w - 1 - ww)), rng.uniform(hw, max(hw, h - 1 - hw)))
             rgb_c, gt_c, K_c = scale_rotate_crop(rgb, gt, K, (H, W), s, angle, centre)
