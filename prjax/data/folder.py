@@ -77,9 +77,9 @@ import pathlib
 import numpy as np
 
 from prjax.data import units
-from prjax.data.io import (IMAGE_EXTS, check_same_size, color_jitter, crop_intrinsics, crop_offsets, flip_intrinsics,
-                           image_size, make_sample, read_depth, read_depth_counted, read_intrinsics_txt, read_rgb,
-                           resize_frame, scale_rotate_crop, working_size)
+from prjax.data.io import (IMAGE_EXTS, check_same_size, color_jitter, crop_intrinsics, crop_offsets, draw_zoom,
+                           flip_intrinsics, image_size, make_sample, read_depth, read_depth_counted, read_intrinsics_txt,
+                           read_rgb, resize_frame, scale_rotate_crop, working_size, zoom_range_of)
 from prjax.data.sparse import PATTERNS, draw_training_sparse, eval_rng, lidar_sparse, pattern_sparse
 from prjax.errors import DataError
 from prjax.paths import absolute, is_dangling, not_found
@@ -354,9 +354,7 @@ class FolderDataset:
         self.eval_pattern, self.long_side = eval_pattern, int(long_side or 0)
         self.augment = bool(augment) and self.train
         self.aug = dict(scale=bool(aug_scale), rotate=bool(aug_rotate), flip=bool(aug_flip), color=bool(aug_color))
-        self.zoom_range = tuple(float(z) for z in zoom_range)
-        if not (len(self.zoom_range) == 2 and 0 < self.zoom_range[0] <= self.zoom_range[1]):
-            raise DataError(f"zoom_range={tuple(zoom_range)}: need (lo, hi) with 0 < lo <= hi")
+        self.zoom_range = zoom_range_of(zoom_range)
         if self.draw and self.num_sparse <= 0 and not (self.train and self.density_range[1] > 0):
             raise DataError(f"drawing the sparse input needs num_sparse > 0, got {num_sparse}")
         if check_depth_units:
@@ -392,8 +390,7 @@ class FolderDataset:
             rgb, gt, sparse, K = resize_frame(rgb, gt, K, size, sparse)
         zoomed = ""
         if self.train and self.augment and self.zoom_range != (1.0, 1.0):
-            zrng = np.random.default_rng(np.random.SeedSequence([self.seed, 6, int(index), int(epoch)]))
-            zoom = float(np.exp(zrng.uniform(*np.log(self.zoom_range))))
+            zoom = draw_zoom(self.zoom_range, self.seed, 6, index, epoch)
             size = tuple(max(1, int(round(n * zoom))) for n in gt.shape)
             rgb, gt, sparse, K = resize_frame(rgb, gt, K, size, sparse)
             zoomed = f" after a zoom of {zoom:.2f} (data.zoom_range={self.zoom_range})"

@@ -261,6 +261,21 @@ def working_size(h: int, w: int, max_side: int) -> tuple[int, int]:
     return max(4, int(round(h * f / 4)) * 4), max(4, int(round(w * f / 4)) * 4)
 
 
+def zoom_range_of(zoom_range) -> tuple[float, float]:
+    """A training zoom range (``data.zoom_range``) as (lo, hi) floats; a DataError unless 0 < lo <= hi."""
+    z = tuple(float(x) for x in zoom_range)
+    if not (len(z) == 2 and 0 < z[0] <= z[1]):
+        raise DataError(f"zoom_range={tuple(zoom_range)}: need (lo, hi) with 0 < lo <= hi")
+    return z
+
+
+def draw_zoom(zoom_range, seed: int, stream: int, index: int, epoch: int) -> float:
+    """A training sample's zoom factor, log-uniform in ``zoom_range``, seeded by (seed, stream, index, epoch)
+    alone (resumable; ``stream`` keeps it apart from the sample's other draws)."""
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), int(stream), int(index), int(epoch)]))
+    return float(np.exp(rng.uniform(np.log(zoom_range[0]), np.log(zoom_range[1]))))
+
+
 def resize_points(sparse: np.ndarray, size) -> np.ndarray:
     """An (H, W) map of sparse points at ``size`` = (h, w): each point to the pixel it falls in, points
     sharing a pixel averaged. No point is lost or invented (a nearest-neighbour resize drops the points

@@ -29,7 +29,7 @@ from __future__ import annotations
 import numpy as np
 
 from prjax.data import sensor as sensor_lib
-from prjax.data.io import make_sample
+from prjax.data.io import draw_zoom, make_sample, zoom_range_of
 from prjax.data.sparse import PATTERNS, draw_training_sparse, eval_rng, lidar_sparse, pattern_sparse
 
 # NYU Depth V2 Kinect colour camera at 640x480 (MANIFEST / NYU toolbox).
@@ -721,10 +721,7 @@ class SyntheticDataset:
             raise ValueError(f"rgb_dropout must be a probability, got {rgb_dropout}")
         self.sensor, self.appearance, self.clutter = bool(sensor), bool(appearance), bool(clutter)
         self.rgb_dropout = float(rgb_dropout)
-        zl, zh = (float(x) for x in zoom_range)
-        if not 0 < zl <= zh:
-            raise ValueError(f"zoom_range must be (lo, hi) with 0 < lo <= hi, got {tuple(zoom_range)}")
-        self.zoom_range = (zl, zh)
+        self.zoom_range = zoom_range_of(zoom_range)
         self.K = synthetic_intrinsics(scene, self.height, self.width)
 
     def __len__(self) -> int:
@@ -740,8 +737,7 @@ class SyntheticDataset:
             raise IndexError(f"index {index} out of range for {self.size} samples")
         zoom = 1.0
         if self.split == "train" and self.zoom_range != (1.0, 1.0):
-            zrng = np.random.default_rng(np.random.SeedSequence([self.seed, 4, int(index), int(epoch)]))
-            zoom = float(np.exp(zrng.uniform(np.log(self.zoom_range[0]), np.log(self.zoom_range[1]))))
+            zoom = draw_zoom(self.zoom_range, self.seed, 4, index, epoch)
         rgb, depth, K = render_frame(self.scene, self.height, self.width, self.seed, index, self.split,
                                      self.clutter, zoom)
         rng = self.sparse_rng(index, epoch)
