@@ -59,7 +59,8 @@ def get_config():
 
     c.batch_size = 8
     c.data.train_size = 0
-    c.num_epochs = 150                         # 21 frames: 2 steps per epoch, 300 steps (about 28 minutes)
+    c.num_epochs = 150                         # 21 frames: 2 steps per epoch, 300 steps (about 28 minutes; the
+                                               # shipped model ran 225 epochs, 450 steps: RESEARCH.md O14)
     c.optim.lr = 2e-4
     c.optim.decay_every_epochs = 100
     c.eval_every_epochs = 50
