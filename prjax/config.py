@@ -146,7 +146,8 @@ def base_config() -> ml_collections.ConfigDict:
     c.data.sparse_density_range = (0.0, 0.0)  # (lo, hi) > 0: points per pixel, log-uniform per training frame
     c.data.sparse_patterns = ("uniform",)     # training patterns mixed per frame: uniform | scanlines | keypoints
     c.data.sensor_effects = False     # structured-light depth: noise ~ z^2, quantisation, holes (prjax/data/sensor.py)
-    c.data.appearance_aug = False     # camera effects on training RGB: gamma, jitter, blur, noise, JPEG
+    c.data.appearance_aug = False     # camera effects on training RGB: gamma, jitter, blur, noise, JPEG (synthetic
+                                      # and folder training frames; not the frames of mix_path)
     c.data.clutter = False            # indoor rooms 2-10 m deep, more objects, wall furniture, fBm and decal textures
     c.data.rgb_dropout = 0.0          # probability that a training frame's RGB is blanked (flat grey)
     c.data.zoom_range = (1.0, 1.0)    # training focal length x a factor in [lo, hi] (log-uniform): crops of larger images

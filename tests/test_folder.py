@@ -448,3 +448,31 @@ def test_a_scan_keeps_its_points_when_its_frame_is_resized_or_zoomed(tmp_path):
                                        "val_frames": ("f0",), "height": 40, "width": 60, "aug_flip": False,
                                        "aug_color": False, "zoom_range": (0.5, 0.5)})
     np.testing.assert_allclose(make_dataset(c.data, "train", 0).get(0, 0)["K"], got["K"], rtol=1e-6)
+
+
+def test_camera_effects_change_only_the_training_rgb_of_a_folder(tmp_path):
+    """data.appearance_aug on a folder: the training RGB gets prjax.data.sensor.photometric (seeded per frame and
+    epoch), the points, depth and K stay as without it; evaluation frames and the frames mixed in are untouched."""
+    from prjax.config import base_config
+    from prjax.data.pipeline import make_dataset
+    rgb, sparse, depth, _ = _frame(80, 120)
+    _write(tmp_path, "f0", rgb, sparse, depth)
+    args = dict(train=True, augment=True, height=40, width=60)
+    plain, cam = FolderDataset(tmp_path, **args), FolderDataset(tmp_path, appearance=True, **args)
+    a, b = plain.get(0, 1), cam.get(0, 1)
+    for k in ("sparse", "gt", "K"):
+        np.testing.assert_array_equal(a[k], b[k])
+    assert np.abs(a["rgb"] - b["rgb"]).mean() > 1e-3 and 0.0 <= b["rgb"].min() and b["rgb"].max() <= 1.0
+    np.testing.assert_array_equal(cam.get(0, 1)["rgb"], b["rgb"])                       # resumable
+    assert not np.array_equal(cam.get(0, 2)["rgb"], b["rgb"])                           # new effects every epoch
+    np.testing.assert_array_equal(FolderDataset(tmp_path, appearance=True).get(0)["rgb"],
+                                  FolderDataset(tmp_path).get(0)["rgb"])                # evaluation: none
+    c = base_config()
+    c.data.update_from_flattened_dict({"dataset": "folder", "path": str(tmp_path), "train_frames": ("f0",),
+                                       "val_frames": ("f0",), "height": 40, "width": 60, "appearance_aug": True})
+    np.testing.assert_array_equal(make_dataset(c.data, "train", 0).get(0, 1)["rgb"],
+                                  FolderDataset(tmp_path, appearance=True, seed=0, **args).get(0, 1)["rgb"])
+    from prjax.data.pipeline import _mix_folder
+    c.data.update_from_flattened_dict({"dataset": "synthetic", "mix_path": str(tmp_path), "mix_frames": ("f0",)})
+    np.testing.assert_array_equal(_mix_folder(c.data, 0).get(0, 1)["rgb"],                 # the mix keeps its camera
+                                  FolderDataset(tmp_path, seed=0, **args).get(0, 1)["rgb"])

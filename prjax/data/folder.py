@@ -81,6 +81,7 @@ from prjax.data.io import (IMAGE_EXTS, check_same_size, color_jitter, crop_intri
                            flip_intrinsics, image_size, make_sample, read_depth, read_depth_counted, read_intrinsics_txt,
                            read_rgb, resize_frame, scale_rotate_crop, working_size, zoom_range_of)
 from prjax.data.sparse import PATTERNS, draw_training_sparse, eval_rng, lidar_sparse, pattern_sparse
+from prjax.data.sensor import photometric
 from prjax.errors import DataError
 from prjax.paths import absolute, is_dangling, not_found
 
@@ -305,7 +306,7 @@ class FolderDataset:
                  sparse: str = "given", num_sparse: int = 500, density_range=(0.0, 0.0), patterns=("uniform",),
                  eval_pattern: str = "uniform", long_side: int = 0, augment: bool = False,
                  aug_scale: bool = True, aug_rotate: bool = True, aug_flip: bool = True, aug_color: bool = True,
-                 zoom_range=(1.0, 1.0), scale_flag: str = units.DEFAULT_FLAG):
+                 zoom_range=(1.0, 1.0), appearance: bool = False, scale_flag: str = units.DEFAULT_FLAG):
         self.root = absolute(path)
         if not self.root.is_dir():
             raise DataError(not_found(self.root, "folder"))
@@ -353,7 +354,8 @@ class FolderDataset:
                             f"{eval_pattern!r}")
         self.eval_pattern, self.long_side = eval_pattern, int(long_side or 0)
         self.augment = bool(augment) and self.train
-        self.aug = dict(scale=bool(aug_scale), rotate=bool(aug_rotate), flip=bool(aug_flip), color=bool(aug_color))
+        self.aug = dict(scale=bool(aug_scale), rotate=bool(aug_rotate), flip=bool(aug_flip), color=bool(aug_color),
+                        appearance=bool(appearance))
         self.zoom_range = zoom_range_of(zoom_range)
         if self.draw and self.num_sparse <= 0 and not (self.train and self.density_range[1] > 0):
             raise DataError(f"drawing the sparse input needs num_sparse > 0, got {num_sparse}")
@@ -416,7 +418,9 @@ class FolderDataset:
             if flip:
                 rgb, gt, K = rgb[:, ::-1], gt[:, ::-1], flip_intrinsics(K, W)
                 sparse = None if sparse is None else sparse[:, ::-1]
-            if self.aug["color"]:
+            if self.aug["appearance"]:      # camera effects (gamma, jitter, blur, noise, JPEG): another camera
+                rgb = photometric(rgb, rng)
+            elif self.aug["color"]:
                 rgb = color_jitter(rgb, rng)
         elif (H, W) != (h, w):
             rgb, sp_c, gt, K = _crop((rgb, gt if sparse is None else sparse, gt, K), H, W, self.crop,

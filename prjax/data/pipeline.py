@@ -132,6 +132,7 @@ def _folder_frames(c, split: str, seed: int) -> FolderDataset:
                          augment=aug["augment"], aug_scale=aug["aug_scale"], aug_rotate=aug["aug_rotate"],
                          aug_flip=aug["aug_flip"], aug_color=aug["aug_color"],
                          zoom_range=tuple(c.get("zoom_range", (1.0, 1.0))),
+                         appearance=bool(c.get("appearance_aug", False)),
                          scale_flag=c.get("scale_flag", "--config.data.depth_scale"))
 
 
@@ -225,7 +226,8 @@ def _mix_folder(c, seed: int):
     m = _plain(c)
     m.update(dataset="folder", path=c.mix_path, depth_scale=float(c.get("mix_depth_scale", 1000.0)),
              train_frames=tuple(c.get("mix_frames", ())), val_frames=(),
-             resize_long_side=int(c.get("mix_resize_long_side", 0)), scale_flag="--config.data.mix_depth_scale")
+             resize_long_side=int(c.get("mix_resize_long_side", 0)), scale_flag="--config.data.mix_depth_scale",
+             appearance_aug=False)    # the real frames mixed in keep their own camera (data.appearance_aug: the primary data's)
     return _scan_targets(_folder_frames(_Fields(m), "train", seed), c, "mix_holdout_fraction", "train", seed)
 
 
