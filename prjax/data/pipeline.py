@@ -227,7 +227,7 @@ def _mix_folder(c, seed: int):
     m.update(dataset="folder", path=c.mix_path, depth_scale=float(c.get("mix_depth_scale", 1000.0)),
              train_frames=tuple(c.get("mix_frames", ())), val_frames=(),
              resize_long_side=int(c.get("mix_resize_long_side", 0)), scale_flag="--config.data.mix_depth_scale",
-             appearance_aug=False)    # the real frames mixed in keep their own camera (data.appearance_aug: the primary data's)
+             appearance_aug=False)    # real frames mixed in keep their camera (appearance_aug: the primary data's)
     return _scan_targets(_folder_frames(_Fields(m), "train", seed), c, "mix_holdout_fraction", "train", seed)
 
 
