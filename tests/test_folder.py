@@ -470,9 +470,7 @@ def test_camera_effects_change_only_the_training_rgb_of_a_folder(tmp_path):
     c = base_config()
     c.data.update_from_flattened_dict({"dataset": "folder", "path": str(tmp_path), "train_frames": ("f0",),
                                        "val_frames": ("f0",), "height": 40, "width": 60, "appearance_aug": True})
-    np.testing.assert_array_equal(make_dataset(c.data, "train", 0).get(0, 1)["rgb"],
-                                  FolderDataset(tmp_path, appearance=True, seed=0, **args).get(0, 1)["rgb"])
+    np.testing.assert_array_equal(make_dataset(c.data, "train", 0).get(0, 1)["rgb"], b["rgb"])
     from prjax.data.pipeline import _mix_folder
     c.data.update_from_flattened_dict({"dataset": "synthetic", "mix_path": str(tmp_path), "mix_frames": ("f0",)})
-    np.testing.assert_array_equal(_mix_folder(c.data, 0).get(0, 1)["rgb"],                 # the mix keeps its camera
-                                  FolderDataset(tmp_path, seed=0, **args).get(0, 1)["rgb"])
+    np.testing.assert_array_equal(_mix_folder(c.data, 0).get(0, 1)["rgb"], a["rgb"])    # the mix keeps its camera
