@@ -49,6 +49,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from prjax import pr
+from prjax.errors import DataError
 
 
 MIN_FLOOR_PLANE = 1e-3   # metres: the floor is at least half of this
@@ -96,6 +97,16 @@ def _predict_depth(logits, residual, planes):
         "plane_depth": expected,
         "d_step": step,
     }
+
+
+# ============================================================================ a broken network's output
+def check_finite(depth, where: str) -> None:
+    """Raise a one-line :class:`DataError` if the host array ``depth`` holds NaN or inf (a broken checkpoint:
+    its numbers must never reach a table or a file as if they were depths). ``where``: the frame, for the message."""
+    bad = int(np.size(depth) - np.count_nonzero(np.isfinite(depth)))
+    if bad:
+        raise DataError(f"the network produced non-finite depth (NaN or inf) at {bad} of {np.size(depth)} pixels "
+                        f"of {where} (a broken checkpoint?)")
 
 
 # ============================================================================ points beyond the range

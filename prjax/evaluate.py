@@ -367,6 +367,8 @@ class _Scores:
             padded, _ = pipeline.pad_batch(batch, batch_size, batch["rgb"].shape[1:3])
             out = self.timer.run_device(method, fn, ck.variables, jnp.asarray(padded["rgb"]),
                                         jnp.asarray(padded["sparse"]), n_images=n)
+            for name, d in zip(names, np.asarray(out["depth"][:n])):
+                depth_lib.check_finite(d, f"frame {name}")
             self.record(method, metrics_lib.depth_metrics(out["depth"][:n], gt, max_depth), names)
             if "planes" in out:
                 recs = depth_lib.beyond_range(padded["sparse"][:n], np.asarray(out["planes"])[:n])

@@ -181,6 +181,36 @@ def test_nonpositive_depth_is_reported(tiny_workdir, small_frame, tmp_path, caps
     assert (png[0] == 0).all() and (png[1:] > 0).all()          # 0 = invalid in the KITTI format
 
 
+def test_a_checkpoint_that_predicts_nan_is_an_error_in_predict_and_evaluate(tiny_workdir, small_frame, tmp_path,
+                                                                            capsys):
+    # a network that overflows (finite weights of 1e38): one line, no table or file
+    import dataclasses
+    import jax
+    from prjax import checkpoint as ckpt_lib
+    from prjax.tools import evaluate as evaluate_cli
+
+    ck = ckpt_lib.load_checkpoint(tiny_workdir)
+    huge = jax.tree.map(lambda x: np.full_like(np.asarray(x), 1e38), ck.variables["params"])
+    broken = ckpt_lib.save_inference_checkpoint(dataclasses.replace(ck, variables={**ck.variables, "params": huge}),
+                                                tmp_path / "broken")
+    out = tmp_path / "o"
+    code, _, err = run_main(["--checkpoint", broken, "--rgb", small_frame / "rgb.png",
+                             "--sparse", small_frame / "sparse.png", "--out", out], capsys)
+    assert code == 2 and "the network produced non-finite depth (NaN or inf) at 1536 of 1536 pixels" in err, err
+    assert not (out / "rgb.png").exists()
+    code, _, err = call_main(evaluate_cli.main, ["--checkpoint", str(broken), "--out", str(tmp_path / "e")], capsys)
+    assert code == 2 and "non-finite depth" in err and "of frame " in err, err
+    assert not (tmp_path / "e" / "metrics.json").exists()
+    # a negative BatchNorm variance (an extrapolation between checkpoints made one) is caught when it loads
+    stats = jax.tree_util.tree_map_with_path(
+        lambda p, x: -np.asarray(x) if jax.tree_util.keystr(p).endswith("['var']") else x, ck.variables["batch_stats"])
+    negative = ckpt_lib.save_inference_checkpoint(
+        dataclasses.replace(ck, variables={**ck.variables, "batch_stats": stats}), tmp_path / "negative")
+    code, _, err = run_main(["--checkpoint", negative, "--rgb", small_frame / "rgb.png",
+                             "--sparse", small_frame / "sparse.png", "--out", out], capsys)
+    assert code == 2 and "/var holds negative values (a BatchNorm variance)" in err, err
+
+
 def test_bad_input_messages(small_frame, tmp_path, capsys):
     fake_ckpt = tmp_path / "no_run"
     # missing file (checked before the checkpoint is even looked at)

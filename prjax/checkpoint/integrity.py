@@ -1,5 +1,6 @@
-"""What a restored tree is checked for: the network's arrays and shapes, finite values
-(:func:`check_tree`), and the SHA-256 written at save time (:func:`with_checksum`, :func:`verify_checksum`)."""
+"""What a restored tree is checked for: the network's arrays and shapes, finite values and BatchNorm
+variances >= 0 (:func:`check_tree`), and the SHA-256 written at save time (:func:`with_checksum`,
+:func:`verify_checksum`)."""
 from __future__ import annotations
 
 import hashlib
@@ -17,7 +18,8 @@ def _path_str(path) -> str:
 
 def check_tree(got, expected, where: str, hint: str = "") -> None:
     """Raise :class:`CheckpointError` unless ``got`` has the arrays of ``expected`` (same paths and shapes)
-    and every floating value is finite. ``expected`` may hold ``jax.ShapeDtypeStruct`` leaves."""
+    and every floating value is finite (and every BatchNorm variance >= 0). ``expected`` may hold
+    ``jax.ShapeDtypeStruct`` leaves."""
     exp = {_path_str(p): tuple(np.shape(x)) for p, x in jax.tree_util.tree_leaves_with_path(expected)}
     have = {_path_str(p): x for p, x in jax.tree_util.tree_leaves_with_path(got)}
     missing, extra = sorted(set(exp) - set(have)), sorted(set(have) - set(exp))
@@ -35,6 +37,8 @@ def check_tree(got, expected, where: str, hint: str = "") -> None:
         a = np.asarray(x)
         if np.issubdtype(a.dtype, np.floating) and not np.isfinite(a).all():
             raise CheckpointError(f"{where}: {k} holds non-finite values")
+        if k.startswith("batch_stats/") and k.endswith("/var") and (a < 0).any():
+            raise CheckpointError(f"{where}: {k} holds negative values (a BatchNorm variance)")
 
 
 # ============================================================================ integrity

@@ -16,7 +16,7 @@ from prjax import depth as depth_lib
 from prjax import viz
 from prjax.data.pipeline import Holdout
 from prjax.data.sparse import holdout_unscored
-from prjax.errors import DataError, Interrupted, OutputError, StopSignals, UsageError
+from prjax.errors import Interrupted, OutputError, StopSignals, UsageError
 from prjax.model import inference_fn
 from prjax.paths import absolute, atomic_path
 from prjax.predict.frames import check_min_confidence, check_ply, load_user_frames, read_frame_intrinsics
@@ -212,8 +212,7 @@ def _run_network(ck, fn, seen: set, s: dict, rgb_path, say):
     res = jax.block_until_ready(fn(ck.variables, rgb, sparse))
     dt = time.perf_counter() - t0
     depth = np.asarray(res["depth"][0, ..., 0], np.float32)
-    if not np.isfinite(depth).all():
-        raise DataError(f"the network produced non-finite depth for {rgb_path} (a broken checkpoint?)")
+    depth_lib.check_finite(depth, str(rgb_path))
     return res, depth, dt
 
 
