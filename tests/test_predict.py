@@ -181,8 +181,8 @@ def test_nonpositive_depth_is_reported(tiny_workdir, small_frame, tmp_path, caps
     assert (png[0] == 0).all() and (png[1:] > 0).all()          # 0 = invalid in the KITTI format
 
 
-def test_a_checkpoint_that_predicts_nan_is_an_error_in_predict_and_evaluate(tiny_workdir, small_frame, tmp_path,
-                                                                            capsys):
+def test_a_checkpoint_that_predicts_nan_is_an_error_in_predict_evaluate_and_robustness(tiny_workdir, small_frame,
+                                                                                       tmp_path, capsys):
     # a network that overflows (finite weights of 1e38): one line, no table or file
     import dataclasses
     import jax
@@ -201,6 +201,10 @@ def test_a_checkpoint_that_predicts_nan_is_an_error_in_predict_and_evaluate(tiny
     code, _, err = call_main(evaluate_cli.main, ["--checkpoint", str(broken), "--out", str(tmp_path / "e")], capsys)
     assert code == 2 and "non-finite depth" in err and "of frame " in err, err
     assert not (tmp_path / "e" / "metrics.json").exists()
+    from prjax.errors import DataError
+    from prjax.robustness import run_robustness
+    with pytest.raises(DataError, match="non-finite depth .* of frame "):
+        run_robustness(ckpt_lib.load_checkpoint(broken), tmp_path / "r", dataset="synthetic", quick=True, verbose=False)
     # a negative BatchNorm variance (an extrapolation between checkpoints made one) is caught when it loads
     stats = jax.tree_util.tree_map_with_path(
         lambda p, x: -np.asarray(x) if jax.tree_util.keystr(p).endswith("['var']") else x, ck.variables["batch_stats"])

@@ -11,6 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from prjax import baselines as bl
+from prjax import depth as depth_lib
 from prjax import evaluate as ev
 from prjax import metrics as metrics_lib
 from prjax.checkpoint import Checkpoint, load_checkpoint
@@ -60,6 +61,7 @@ class _Scorer:
         gt = sample["gt"][None]
         out = self.fn(self.ck.variables, jnp.asarray(sample["rgb"][None]), jnp.asarray(sparse[None]))
         preds = {self.net: np.asarray(out["depth"][0], np.float32)}
+        depth_lib.check_finite(preds[self.net], f"frame {sample.get('name', '')}")
         for b in self.baselines:
             preds[b] = bl.BASELINES[b](sparse)
         scores = {}
