@@ -170,6 +170,9 @@ def base_config() -> ml_collections.ConfigDict:
     c.optim.weight_decay = 1e-6       # L2 added to the gradient, as torch.optim.Adam
     c.optim.decay_factor = 0.2        # lr x 0.2 ...
     c.optim.decay_every_epochs = 5    # ... every 5 epochs
+    c.optim.ema_decay = 0.0           # > 0: also keep an exponential moving average of the parameters and
+                                      # BatchNorm statistics (ema <- decay ema + (1 - decay) live, every step,
+                                      # from the initial ones); validation, best/ and every loaded model use it
 
     # --- training loop ---
     c.init_from = ""                  # fine-tune: start from this checkpoint's (or shipped model's) parameters and
@@ -450,6 +453,7 @@ def _check_optim(o, need) -> None:
     need(o.weight_decay >= 0, f"optim.weight_decay={o.weight_decay}: need >= 0")
     need(0 < o.decay_factor <= 1, f"optim.decay_factor={o.decay_factor}: need 0 < factor <= 1")
     need(o.decay_every_epochs >= 1, f"optim.decay_every_epochs={o.decay_every_epochs}: need >= 1")
+    need(0 <= o.ema_decay < 1, f"optim.ema_decay={o.ema_decay}: need 0 (off) <= decay < 1")
 
 
 def _check_run(config, need, num_devices: int | None, num_processes: int | None) -> None:

@@ -811,3 +811,56 @@ def test_make_init_compiles_with_its_options_and_falls_back_without_them(monkeyp
         assert seen == ([steps.INIT_COMPILER_OPTIONS] if not refuse else [steps.INIT_COMPILER_OPTIONS, None])
         for a, b in zip(jax.tree.leaves(got), jax.tree.leaves(ref)):
             np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-6, atol=1e-6)
+
+
+# ------------------------------------------------------------- the moving average of the parameters (optim.ema_decay)
+def _state_of(workdir, step):
+    return ckpt_inference._restore_state(pathlib.Path(workdir) / "checkpoints" / str(step))
+
+
+@pytest.mark.slow(reason="compiles the train step with a moving average and trains two runs")
+def test_ema_moves_by_its_decay_every_step_resumes_and_is_what_loads(tiny_workdir, tmp_path):
+    """From tiny_workdir (init_from: the average starts at its variables p0), one step gives live p1 and
+    ema = d p0 + (1 - d) p1; a resumed second step gives ema = d ema1 + (1 - d) p2 (the average was restored,
+    not restarted); load_checkpoint returns the average, not the live variables; best/ holds it too."""
+    d = 0.75
+    wd = tmp_path / "ema"
+    cfg = small_config(**{"init_from": str(tiny_workdir), "max_steps": 1, "optim.ema_decay": d,
+                          "checkpoint_every_steps": 1, "eval_every_epochs": 1})
+    train_lib.train_and_evaluate(cfg, str(wd))
+    p0 = ckpt_lib.load_checkpoint(tiny_workdir).variables         # what init_from loads: its best
+    s1 = _state_of(wd, 1)
+    cfg.max_steps = 2
+    assert train_lib.train_and_evaluate(cfg, str(wd))["resumed_from"] == 1
+    s2 = _state_of(wd, 2)
+    for part in ("params", "batch_stats"):
+        want1 = jax.tree.map(lambda a, b: d * np.asarray(a) + (1 - d) * b, p0[part], s1[part])
+        want2 = jax.tree.map(lambda a, b: d * a + (1 - d) * b, s1["ema"][part], s2[part])
+        for want, got in ((want1, s1["ema"][part]), (want2, s2["ema"][part])):
+            np.testing.assert_allclose(np.concatenate([np.ravel(x) for x in jax.tree.leaves(got)]),
+                                       np.concatenate([np.ravel(x) for x in jax.tree.leaves(want)]),
+                                       rtol=1e-5, atol=1e-7)
+    assert not np.allclose(jax.tree.leaves(s2["ema"]["params"])[0], jax.tree.leaves(s2["params"])[0])
+    for which in ("latest", "best"):     # best/: a copy of one step's state; its average loads, not its live variables
+        loaded = ckpt_lib.load_checkpoint(wd, which=which)
+        saved = ckpt_inference._restore_state(loaded.path)
+        for a, b in zip(jax.tree.leaves(loaded.variables["params"]), jax.tree.leaves(saved["ema"]["params"])):
+            np.testing.assert_array_equal(np.asarray(a), b)
+
+
+def test_resume_refuses_switching_the_moving_average_and_an_older_run_resumes(tmp_path):
+    """optim.ema_decay 0 <-> > 0 changes what a checkpoint holds: a resume refuses it in one line, before any
+    checkpoint is read (so none is mistaken for a corrupt one); a new decay > 0 is a recorded change, and the
+    config.json of a run from before the field existed is no change at all."""
+    base = small_config(**{"optim.ema_decay": 0.9})
+    ckpt_lib.save_config(tmp_path, base)
+    with pytest.raises(ckpt_lib.IncompatibleCheckpointError, match=r"optim\.ema_decay 0\.9 -> 0\.0: its checkpoints hold"):
+        ckpt_lib.check_resume_compatible(tmp_path, small_config())
+    assert ckpt_lib.check_resume_compatible(tmp_path, small_config(**{"optim.ema_decay": 0.99})) == {
+        "optim.ema_decay": (0.9, 0.99)}
+    old = json.loads((tmp_path / ckpt_lib.CONFIG_FILE).read_text())
+    del old["optim"]["ema_decay"]
+    (tmp_path / ckpt_lib.CONFIG_FILE).write_text(json.dumps(old))
+    assert ckpt_lib.check_resume_compatible(tmp_path, small_config()) == {}
+    with pytest.raises(ckpt_lib.IncompatibleCheckpointError, match=r"0\.0 -> 0\.5: its checkpoints do not hold"):
+        ckpt_lib.check_resume_compatible(tmp_path, small_config(**{"optim.ema_decay": 0.5}))

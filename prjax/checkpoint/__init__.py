@@ -11,7 +11,8 @@ Everything about the files of a run lives here (docs/design.md). Layout of a wor
 Each checkpoint holds two items:
 
 * ``state`` -- ``flax.serialization.to_state_dict(TrainState)``: step, params,
-  opt_state, batch_stats, rng, as host numpy arrays (one replica);
+  opt_state, batch_stats, rng and ema (``{}``, or with ``optim.ema_decay`` the moving average's params and
+  batch_stats, which :func:`load_checkpoint` then loads), as host numpy arrays (one replica);
 * ``data``  -- JSON: the training ``BatchIterator.state()`` (so a resumed run
   sees the same batches), the epoch, the best validation RMSE so far, and
   ``model``: the run's ``config.model`` (:func:`model_settings`). The settings

@@ -146,9 +146,10 @@ def load_checkpoint(path, config=None, which: str = "best") -> Checkpoint:
     except ValueError as e:
         raise CheckpointError(f"bad model config for {step_dir}: {e}") from e
     state = _restore_state(step_dir)
-    variables = {"params": state["params"]}
-    if state.get("batch_stats"):
-        variables["batch_stats"] = state["batch_stats"]
+    trained = state.get("ema") or state   # a run with optim.ema_decay: its moving average is the trained network
+    variables = {"params": trained["params"]}
+    if trained.get("batch_stats"):
+        variables["batch_stats"] = trained["batch_stats"]
     m = cfg.model
     hint = (f" The config describes model.name={m.name!r}, num_planes={m.num_planes}, "
             f"guided_filter={m.guided_filter}; use the config the checkpoint was trained with "

@@ -130,6 +130,7 @@ class RunSetup:
             restored = self.ckpts.restore(template)
             if restored is not None:
                 self.start_step, sd, data = restored
+                sd.setdefault("ema", {})        # a checkpoint saved before the moving average existed
                 host_state = serialization.from_state_dict(host_state, sd)
                 self.train_iter.restore(data["train_iterator"])
                 self.best_rmse = math.inf if data.get("best_rmse") is None else float(data["best_rmse"])
@@ -148,7 +149,8 @@ class RunSetup:
             init_vars = init_vars or self.load_init_from()
             host_state = host_state.replace(
                 params=ckpt_lib.merge_variables(host_state.params, init_vars["params"]),
-                batch_stats=ckpt_lib.merge_variables(host_state.batch_stats, init_vars.get("batch_stats", {})))
+                batch_stats=ckpt_lib.merge_variables(host_state.batch_stats, init_vars.get("batch_stats", {}))
+            ).with_ema_start(config.optim.ema_decay)
         self.best_rmse = min(self.best_rmse, self.ckpts.best_rmse())
         return host_state
 

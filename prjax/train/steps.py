@@ -9,6 +9,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 import optax
+from flax import struct
 from flax.training import train_state
 
 from prjax import metrics as metrics_lib
@@ -24,9 +25,21 @@ TRACE_COUNTS: collections.Counter = collections.Counter()
 
 
 class TrainState(train_state.TrainState):
-    """params, opt_state, step (from flax) + BatchNorm statistics + the run's base PRNG key."""
+    """params, opt_state, step (from flax) + BatchNorm statistics + the run's base PRNG key + ``ema``: the
+    moving average of ``{"params", "batch_stats"}`` with ``optim.ema_decay`` > 0, else ``{}``."""
     batch_stats: Any
     rng: jax.Array
+    ema: Any = struct.field(default_factory=dict)
+
+    def with_ema_start(self, ema_decay: float) -> "TrainState":
+        """This state with its moving average (re)started at its current variables (``{}`` when off)."""
+        return self.replace(ema={"params": self.params, "batch_stats": self.batch_stats} if ema_decay else {})
+
+    def averaged(self) -> "TrainState":
+        """The state to evaluate: its moving average in place of the live variables (itself without one)."""
+        if not self.ema:
+            return self
+        return self.replace(params=self.ema["params"], batch_stats=self.ema["batch_stats"])
 
 
 # ========================================================================= optimiser
@@ -85,8 +98,9 @@ def create_train_state(config, rng, model, tx, image_size, init=None) -> TrainSt
     from :func:`make_init` when given: a :class:`~prjax.train.task.Task` compiles it once)."""
     init_rng, state_rng = jax.random.split(rng)
     variables = (init or make_init(config, model, image_size))(init_rng)
-    return TrainState.create(apply_fn=model.apply, params=variables["params"], tx=tx,
-                             batch_stats=variables.get("batch_stats", {}), rng=state_rng)
+    state = TrainState.create(apply_fn=model.apply, params=variables["params"], tx=tx,
+                              batch_stats=variables.get("batch_stats", {}), rng=state_rng)
+    return state.with_ema_start(config.optim.get("ema_decay", 0.0))
 
 
 class _Applied:
@@ -109,9 +123,12 @@ def loss_and_grads(state: TrainState, batch, *, model_config, loss_config):
     return loss, terms, batch_stats, grads
 
 
-def train_step(state: TrainState, batch, *, model_config, loss_config, schedule,
+def train_step(state: TrainState, batch, *, model_config, loss_config, schedule, ema_decay: float = 0.0,
                axis_name: str | None = None):
     """One optimiser step on ``batch`` -> (new state, metrics dict of scalars).
+
+    ``ema_decay`` > 0: the state's moving average moves towards the new variables,
+    ``ema <- decay ema + (1 - decay) new`` (``optax.incremental_update``).
 
     ``axis_name`` set (pmap): gradients, BatchNorm statistics and metrics are
     averaged over that device axis. The metrics hold every loss term, the
@@ -129,6 +146,9 @@ def train_step(state: TrainState, batch, *, model_config, loss_config, schedule,
     if axis_name is not None:
         metrics = jax.lax.pmean(metrics, axis_name)
     new_state = state.apply_gradients(grads=grads, batch_stats=batch_stats)
+    if ema_decay:
+        new_state = new_state.replace(ema=optax.incremental_update(
+            {"params": new_state.params, "batch_stats": new_state.batch_stats}, state.ema, 1.0 - ema_decay))
     return new_state, metrics
 
 

@@ -38,7 +38,7 @@ class Task:
         self.num_local = jax.local_device_count()
         max_depth = float(config.eval_max_depth) or None
         tstep = functools.partial(train_step, model_config=config.model, loss_config=config.loss,
-                                  schedule=self.schedule)
+                                  schedule=self.schedule, ema_decay=float(config.optim.get("ema_decay", 0.0)))
         estep = functools.partial(eval_step, model_config=config.model, max_depth=max_depth)
         donate = (0,) if jax.default_backend() != "cpu" else ()
         if self.parallel == "pmap":
