@@ -819,7 +819,7 @@ def _state_of(workdir, step):
 
 
 @pytest.mark.slow(reason="compiles the train step with a moving average and trains two runs")
-def test_ema_moves_by_its_decay_every_step_resumes_and_is_what_loads(tiny_workdir, tmp_path):
+def test_ema_moves_by_its_decay_every_step_resumes_and_is_what_loads(tiny_workdir, tmp_path, capsys):
     """From tiny_workdir (init_from: the average starts at its variables p0), one step gives live p1 and
     ema = d p0 + (1 - d) p1; a resumed second step gives ema = d ema1 + (1 - d) p2 (the average was restored,
     not restarted); load_checkpoint returns the average, not the live variables; best/ holds it too."""
@@ -828,6 +828,7 @@ def test_ema_moves_by_its_decay_every_step_resumes_and_is_what_loads(tiny_workdi
     cfg = small_config(**{"init_from": str(tiny_workdir), "max_steps": 1, "optim.ema_decay": d,
                           "checkpoint_every_steps": 1, "eval_every_epochs": 1})
     train_lib.train_and_evaluate(cfg, str(wd))
+    assert "moving average of the weights (optim.ema_decay=0.75)" in capsys.readouterr().out
     p0 = ckpt_lib.load_checkpoint(tiny_workdir).variables         # what init_from loads: its best
     s1 = _state_of(wd, 1)
     cfg.max_steps = 2

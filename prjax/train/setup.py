@@ -170,6 +170,9 @@ class RunSetup:
                  f"{jax.device_count()} {jax.default_backend()} device(s) ({config.parallel}), {self.nproc} "
                  f"process(es) | {n_params / 1e6:.2f}M params | {self.steps_per_epoch} steps/epoch, "
                  f"{self.total_steps} steps | workdir {self.workdir}")
+        if config.optim.ema_decay:
+            self.say(f"moving average of the weights (optim.ema_decay={config.optim.ema_decay}): validated, kept in "
+                     "best/ and loaded from every checkpoint in place of the live weights")
         held_val = any(isinstance(x, pipeline.Holdout) for x in pipeline.layers(val_ds))
         for field, frames in (("holdout_fraction", "training frame"), ("mix_holdout_fraction", "mixed-in frame")):
             if d.get(field, 0.0):
