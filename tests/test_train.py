@@ -855,7 +855,8 @@ def test_resume_refuses_switching_the_moving_average_and_an_older_run_resumes(tm
     config.json of a run from before the field existed is no change at all."""
     base = small_config(**{"optim.ema_decay": 0.9})
     ckpt_lib.save_config(tmp_path, base)
-    with pytest.raises(ckpt_lib.IncompatibleCheckpointError, match=r"optim\.ema_decay 0\.9 -> 0\.0: its checkpoints hold"):
+    with pytest.raises(ckpt_lib.IncompatibleCheckpointError,
+                       match=r"optim\.ema_decay 0\.9 -> 0\.0: its checkpoints hold"):
         ckpt_lib.check_resume_compatible(tmp_path, small_config())
     assert ckpt_lib.check_resume_compatible(tmp_path, small_config(**{"optim.ema_decay": 0.99})) == {
         "optim.ema_decay": (0.9, 0.99)}
