@@ -57,14 +57,15 @@ def check_resume_compatible(workdir, config) -> dict:
             f"cannot resume from {workdir}: its checkpoints were trained with a different model "
             f"config:\n{lines}\nUse a new --workdir, or the same model settings.")
     # read through the schema, as model_differences does: a field added after the run counts with its default
-    diffs = config_differences(config_to_dict(config_from_dict(old)), new)
+    saved = config_to_dict(config_from_dict(old))
+    diffs = config_differences(saved, new)
     fixed = {k: v for k, v in diffs.items() if k in RESUME_FIXED_FIELDS}
     if fixed:
         lines = ", ".join(f"{k} {a!r} -> {b!r}" for k, (a, b) in fixed.items())
         raise IncompatibleCheckpointError(
             f"cannot resume {workdir} with {lines}: the saved data position depends on "
             f"{' and '.join(RESUME_FIXED_FIELDS)}. Use a new --workdir, or the run's values.")
-    was = float(config_from_dict(old).optim.ema_decay)      # 0 for a run from before the average
+    was = float(saved["optim"]["ema_decay"])      # 0 for a run from before the average
     if bool(was) != bool(new["optim"]["ema_decay"]):
         raise IncompatibleCheckpointError(
             f"cannot resume {workdir} with optim.ema_decay {was!r} -> {new['optim']['ema_decay']!r}: its checkpoints "
