@@ -7,7 +7,8 @@ As given, it fine-tunes ``pretrained/outdoor`` on the PandaSet training frames o
 frame resized by a factor of 0.5-1.5 (``data.zoom_range``: the scan's points kept, so it gets denser or
 sparser, as other rigs' scans are), whose points are split, anew for every (frame, epoch), into the input
 (80 %) and the target (the held-out 20 %, ``data.holdout_fraction``); the loss counts only the held-out
-points. The folder's ``gt/`` (a second LiDAR) is not trained on; it scores the validation frames 00021-00027.
+points. The folder's ``gt/`` (a second LiDAR) is not trained on; it scores the validation frames 00021-00027,
+whole (``data.val_whole_frames``: the frames and numbers evaluate.py gives, so ``best/`` is chosen on them).
 
 What held-out points cannot teach: they lie on the input's own scan lines, so the network is never scored
 between the lines or where the LiDAR never reaches, and a scan's own errors (points that show through near
@@ -56,6 +57,8 @@ def get_config():
     c.data.num_workers = 2
     c.data.prefetch = 4
     c.data.val_size = 0
+    c.data.val_whole_frames = True             # validate on the whole frames, as evaluate.py scores them (centre
+                                               # 128x256 windows ranked runs wrongly: RESEARCH.md O31)
 
     c.batch_size = 8
     c.data.train_size = 0

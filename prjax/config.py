@@ -129,6 +129,8 @@ def base_config() -> ml_collections.ConfigDict:
     c.data.train_frames = ()          # training frames: names, 'first-last' ranges, globs; () = all but val_frames
     c.data.val_frames = ()            # validation frames; () = all but train_frames (both (): every frame, in both)
     c.data.resize_long_side = 0       # > 0: frames resized first so their long side has this many pixels
+    c.data.val_whole_frames = False   # training's validation on whole frames, as evaluate.py scores them (one frame per
+                                      # device per call; every validation frame one size), not centre height x width windows
     c.data.holdout_fraction = 0.0     # > 0: learn from scans alone: each training sample holds out this share of
                                       # its sparse points (seeded per frame and epoch) as its target, instead of
                                       # gt/; validation without gt/ scores held-out points as --holdout does
@@ -427,6 +429,9 @@ def _check_data(d, need) -> None:
          "its frames take, e.g. --config.data.mix_fraction=0.5, or leave data.mix_path empty")
     need(not d.mix_fraction or (d.mix_path and os.path.isdir(os.path.expanduser(d.mix_path))),
          f"data.mix_fraction={d.mix_fraction} needs data.mix_path, an existing folder (got {d.mix_path!r})")
+    need(not d.val_whole_frames or d.dataset == "folder",
+         f"data.val_whole_frames validates on a folder's whole frames: it needs data.dataset='folder', not "
+         f"{d.dataset!r}")
     need(all(isinstance(x, str) for x in tuple(d.train_frames) + tuple(d.val_frames)),
          f"data.train_frames={tuple(d.train_frames)}, data.val_frames={tuple(d.val_frames)}: need names (strings)")
     zl, zh = (tuple(d.zoom_range) + (1.0, 1.0))[:2]

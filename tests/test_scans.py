@@ -1,18 +1,19 @@
 """Learning from scans alone (issue 28): a folder of rgb/ + sparse/ and no gt/ trains on held-out points
 (data.holdout_fraction, data.mix_holdout_fraction; prjax/data/pipeline.py Holdout and _scan_targets)."""
+import json
 import math
 
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from conftest import small_config
+from conftest import call_main, small_config
 from prjax import baselines as bl
 from prjax import losses
 from prjax import train as train_lib
 from prjax.config import base_config, validate_config
 from prjax.data.folder import FolderDataset
-from prjax.data.pipeline import BatchIterator, Holdout, make_dataset, validation_targets
+from prjax.data.pipeline import BatchIterator, Holdout, make_dataset, validation_split, validation_targets
 from prjax.data.synthetic import render_frame
 from prjax.errors import ConfigError, DataError
 from test_folder import _write
@@ -104,6 +105,28 @@ def test_evaluation_scores_the_same_points_whatever_the_run_seed(tmp_path):
     assert _n(draws[0]) == round(0.2 * _n(make_dataset(c.data, "val", 0).get(0)["sparse"])) > 0
     for d in draws[1:]:
         np.testing.assert_array_equal(d, draws[0])
+
+
+def test_whole_frame_validation_is_evaluates_split(tmp_path):
+    """data.val_whole_frames: the validation split is the whole frames with --holdout's points (the frames and
+    points evaluate.py scores), not centre windows; frames of two sizes are one DataError naming both; only
+    folder data has it."""
+    from prjax.evaluate import make_eval_dataset, prepare_data_config
+    root = _scans(tmp_path / "scans")
+    c = _data(root, augment=False, val_whole_frames=True)
+    v = validation_split(c.data, 3).get(0)
+    assert v["sparse"].shape == (H, W, 1) and validation_split(_data(root).data, 3).get(0)["sparse"].shape == (32, 48, 1)
+    e = make_eval_dataset(prepare_data_config(c, data_path=str(root)), holdout=0.2).get(0)   # evaluate.py's split
+    assert e["name"] == v["name"] == "00004" and _n(v["gt"]) > 0
+    for k in ("rgb", "sparse", "gt"):
+        np.testing.assert_array_equal(v[k], e[k])
+    rgb, depth, _ = render_frame("indoor", H + 8, W, seed=3, index=9)
+    _write(root, "00005", (rgb * 255).astype(np.uint8), depth, rgb_dir="rgb", scale=1000.0)
+    with pytest.raises(DataError, match=r"data.val_whole_frames: the frames have different sizes \(00004 96x64, "
+                                         r"00005 96x72, W x H\)"):
+        validation_split(_data(root, val_whole_frames=True, val_frames=("00004-00005",)).data, 3)
+    with pytest.raises(ConfigError, match="data.val_whole_frames .* needs data.dataset='folder', not 'synthetic'"):
+        validate_config(small_config(**{"data.val_whole_frames": True}))
 
 
 def test_resume_draws_the_same_batches(tmp_path):
@@ -215,19 +238,31 @@ def _scored_on_held_out_points(val_ds):
 @pytest.mark.slow(reason="trains on a folder of scans")
 def test_train_on_scans_alone_end_to_end(tmp_path, capsys):
     """(4) 2 steps on a folder of scans (32 training + 4 validation frames of 64x96, rgb/ + sparse/, millimetre
-    PNGs; conftest's small config, so the session's compiled steps are reused): it trains, validates on the
-    held-out points (the mean-sparse reference validation reports is the one computed here on --holdout's
-    draws) and writes a finite val RMSE."""
+    PNGs; conftest's small config, so the session's compiled train step is reused), validated on the whole
+    frames (data.val_whole_frames): it trains, validates on the held-out points (the mean-sparse reference
+    validation reports is the one computed here on --holdout's draws), and its validation of the last step
+    is what evaluate.py --holdout 0.2 reports for that checkpoint."""
+    from prjax.tools import evaluate as evaluate_cli
     root = _scans(tmp_path / "scans", n=36)
     cfg = small_config(**{"max_steps": 2, "checkpoint_every_steps": 0, "eval_every_epochs": 1,
                           "num_val_pictures": 1})
     cfg.data.update_from_flattened_dict(_data(root, train_frames=("00000-00031",), val_frames=("00032-00035",),
-                                              num_workers=1).data.to_dict())
+                                              num_workers=1, val_whole_frames=True).data.to_dict())
     wd = tmp_path / "run"
     summary = train_lib.train_and_evaluate(cfg, str(wd))
     out = capsys.readouterr().out
     assert "20% of the points of every training frame held out" in out and "validation on held-out points" in out
+    assert "val=4 (whole 96x64 frames)" in out
     val = train_lib.read_jsonl(wd / "val.jsonl")[-1]
     assert summary["step"] == 2 and math.isfinite(val["rmse"]) and val["rmse"] > 0
-    vds = Holdout(FolderDataset(root, depth_scale=1000.0, height=32, width=48, frames=("00032-00035",)), 0.2, 0)
+    vds = Holdout(FolderDataset(root, depth_scale=1000.0, frames=("00032-00035",)), 0.2, 0)
     assert val["mean_sparse/rmse"] == pytest.approx(_scored_on_held_out_points(vds), rel=1e-4)
+    code, _, err = call_main(evaluate_cli.main, ["--checkpoint", wd, "--which", "latest", "--dataset", "folder",
+                                                  "--data_path", root, "--depth_scale", "1000", "--holdout", "0.2",
+                                                  "--baselines", "", "--units", "nyu", "--out", tmp_path / "ev"],
+                             capsys)
+    assert code == 0, err
+    got = json.loads((tmp_path / "ev" / "metrics.json").read_text())
+    assert got["num_images"] == 4
+    for k in ("rmse", "mae"):
+        assert got["methods"]["prnet"]["aggregate"][k] == pytest.approx(val[k], rel=1e-4)

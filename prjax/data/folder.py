@@ -287,6 +287,22 @@ def check_sizes(frames) -> None:
                                 f"{what} {other[1]}x{other[0]} (W x H): {path}")
 
 
+def check_one_size(frames, field: str) -> None:
+    """Every frame's image has one size (file headers, as :func:`check_sizes`): frames batched whole, for
+    ``field``; one DataError naming two frames that differ."""
+    first = None
+    for img, *_ in frames:
+        size = image_size(img)
+        if size is None:
+            continue
+        if first is None:
+            first = (img.stem, size)
+        elif size != first[1]:
+            raise DataError(f"{field}: the frames have different sizes ({first[0]} {first[1][1]}x{first[1][0]}, "
+                            f"{img.stem} {size[1]}x{size[0]}, W x H) and are batched whole; name frames of one size "
+                            f"or set {field}=False")
+
+
 SPARSE_SOURCES = ("given", "uniform", "lidar")
 AUG_SCALE = (1.0, 1.5)      # the NYU recipe: zoom range, rotation (deg), colour jitter strength
 AUG_ROTATE = 5.0

@@ -47,7 +47,7 @@ import numpy as np
 
 from prjax.baselines import linear_fill
 from prjax.data import BATCH_KEYS, OPTIONAL_KEYS
-from prjax.data.folder import FolderDataset
+from prjax.data.folder import FolderDataset, check_one_size
 from prjax.data.kitti import KITTIDataset
 from prjax.data.nyu import NYUDataset
 from prjax.data.sparse import holdout_draw
@@ -153,6 +153,20 @@ def _scan_targets(ds: FolderDataset, c, field: str, split: str, seed: int):
         raise DataError(f"folder {ds.root} has no gt/ to train on: learn from its scans with "
                         f"--config.data.{field}=0.2 (a seeded 20% of each frame's points held out as its target)")
     return ds
+
+
+def validation_split(data_config, seed: int):
+    """The validation split of a training run: ``make_dataset``'s "val" split, of whole frames with
+    ``data.val_whole_frames`` (a folder: every frame one size, else a DataError; evaluate.py scores the same
+    frames), its targets as :func:`validation_targets` gives them."""
+    c = data_config
+    if c.get("val_whole_frames", False):
+        c = _Fields({**_plain(data_config), "height": 0, "width": 0})
+        val_ds = make_dataset(c, "val", seed)
+        check_one_size(val_ds.frames, "data.val_whole_frames")
+    else:
+        val_ds = make_dataset(c, "val", seed)
+    return validation_targets(data_config, val_ds)
 
 
 def validation_targets(data_config, val_ds):

@@ -200,7 +200,7 @@ class Run(RunSetup):
         t0 = time.time()
         with self.make_val_iter() as val_iter:
             results, pictures = evaluate(self.task, self.state.averaged(), val_iter, self.num_val_batches,
-                                         self.local_batch, self.val_shape, self.config.num_val_pictures)
+                                         self.val_rows, self.val_shape, self.config.num_val_pictures)
         epoch = math.ceil(self.step / self.steps_per_epoch)
         rec = flat_val_record(self.step, epoch, results, self.main_variant)
         rec["seconds"] = time.time() - t0

@@ -25,8 +25,7 @@ def _make_data(config, shard_index: int, shard_count: int):
     """Datasets, the (infinite, resumable) training iterator and a factory of one-pass val iterators."""
     local_batch = config.batch_size // shard_count
     train_ds = pipeline.make_dataset(config.data, "train", config.seed)
-    val_ds = pipeline.make_dataset(config.data, "val", config.seed)
-    val_ds = pipeline.validation_targets(config.data, val_ds)    # scans alone: --holdout's points
+    val_ds = pipeline.validation_split(config.data, config.seed)   # scans alone: --holdout's points
     # the host's linear prior, as at inference, from the input points (after any hold-out: wrapped outside it)
     if config.model.get("prior_fill", "pushpull") == "linear":
         train_ds, val_ds = pipeline.LinearPrior(train_ds), pipeline.LinearPrior(val_ds)
@@ -36,9 +35,15 @@ def _make_data(config, shard_index: int, shard_count: int):
                                         drop_last=True, **common)
 
     def val_iter():
-        return pipeline.BatchIterator(val_ds, local_batch, seed=config.seed, shuffle=False,
+        return pipeline.BatchIterator(val_ds, _val_rows(config, local_batch), seed=config.seed, shuffle=False,
                                       drop_last=False, num_epochs=1, **common)
     return train_ds, val_ds, train_iter, val_iter, local_batch
+
+
+def _val_rows(config, local_batch: int) -> int:
+    """Validation frames per compiled call on this process: whole frames (``data.val_whole_frames``) one per
+    local device, to bound memory; otherwise the training batch."""
+    return jax.local_device_count() if config.data.get("val_whole_frames", False) else local_batch
 
 
 class RunSetup:
@@ -117,7 +122,8 @@ class RunSetup:
         if config.max_steps:
             self.total_steps = min(self.total_steps, config.max_steps)
         # every process runs the same number of eval steps (padding its own shard)
-        self.num_val_batches = max(1, math.ceil(math.ceil(len(val_ds) / self.nproc) / self.local_batch))
+        self.val_rows = _val_rows(config, self.local_batch)
+        self.num_val_batches = max(1, math.ceil(math.ceil(len(val_ds) / self.nproc) / self.val_rows))
 
     def _initial_state(self, resuming: bool, changes: dict, init_vars):
         """The host state to start from: the latest readable checkpoint, else ``config.init_from``'s
@@ -166,7 +172,9 @@ class RunSetup:
         n_params = sum(int(np.size(x)) for x in jax.tree.leaves(host_state.params))
         m, d = config.model, config.data
         self.say(f"prjax train: {m.name} D={m.num_planes} {m.plane_setup} gf={m.guided_filter} | {d.dataset} "
-                 f"{d.height}x{d.width} train={len(train_ds)} val={len(val_ds)} | batch {config.batch_size} on "
+                 f"{d.height}x{d.width} train={len(train_ds)} val={len(val_ds)}"
+                 + (f" (whole {self.val_shape[1]}x{self.val_shape[0]} frames)" if d.get("val_whole_frames") else "")
+                 + f" | batch {config.batch_size} on "
                  f"{jax.device_count()} {jax.default_backend()} device(s) ({config.parallel}), {self.nproc} "
                  f"process(es) | {n_params / 1e6:.2f}M params | {self.steps_per_epoch} steps/epoch, "
                  f"{self.total_steps} steps | workdir {self.workdir}")
