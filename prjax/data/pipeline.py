@@ -159,13 +159,11 @@ def validation_split(data_config, seed: int):
     """The validation split of a training run: ``make_dataset``'s "val" split, of whole frames with
     ``data.val_whole_frames`` (a folder: every frame one size, else a DataError; evaluate.py scores the same
     frames), its targets as :func:`validation_targets` gives them."""
-    c = data_config
-    if c.get("val_whole_frames", False):
-        c = _Fields({**_plain(data_config), "height": 0, "width": 0})
-        val_ds = make_dataset(c, "val", seed)
+    whole = bool(data_config.get("val_whole_frames", False))
+    c = _Fields({**_plain(data_config), "height": 0, "width": 0}) if whole else data_config
+    val_ds = make_dataset(c, "val", seed)
+    if whole:
         check_one_size(val_ds.frames, "data.val_whole_frames")
-    else:
-        val_ds = make_dataset(c, "val", seed)
     return validation_targets(data_config, val_ds)
 
 
