@@ -184,7 +184,8 @@ def base_config() -> ml_collections.ConfigDict:
     c.max_steps = 0                   # > 0 stops early (tests, smoke runs)
     c.parallel = "pmap"               # "pmap" | "sharding" (jit with a sharded batch)
     c.log_every_steps = 10
-    c.checkpoint_every_steps = 500
+    c.checkpoint_every_steps = 500    # a checkpoint every N steps and at the last step; 0: at every epoch end instead
+                                      # (not both: an epoch of a few frames is a few steps, a 180 MB save each)
     c.keep_checkpoints = 3
     c.eval_every_epochs = 1
     c.num_val_pictures = 4

@@ -4,7 +4,7 @@ Everything about the files of a run lives here (docs/design.md). Layout of a wor
 
     workdir/config.json          the run's config (checked on resume, used to rebuild the network)
     workdir/config_changes.jsonl the fields a resumed run changed, with the step it resumed from
-    workdir/checkpoints/<step>/  the last ``keep`` checkpoints (periodic + epoch end)
+    workdir/checkpoints/<step>/  the last ``keep`` checkpoints (every checkpoint_every_steps, or epoch ends)
     workdir/best/<step>/         the one checkpoint with the lowest validation RMSE
     workdir/train.lock           held by the running training (:class:`WorkdirLock`; names its process)
 

@@ -94,8 +94,8 @@ class Run(RunSetup):
                         self.log_train()
                     if (epoch_end and (self.step // self.steps_per_epoch) % config.eval_every_epochs == 0) or final:
                         self.validate()
-                    if epoch_end or final or (config.checkpoint_every_steps
-                                              and self.step % config.checkpoint_every_steps == 0):
+                    every = config.checkpoint_every_steps       # 0: at every epoch end
+                    if final or (self.step % every == 0 if every else epoch_end):
                         self.save_checkpoint()
         finally:
             if self.pbar:
