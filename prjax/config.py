@@ -129,8 +129,9 @@ def base_config() -> ml_collections.ConfigDict:
     c.data.train_frames = ()          # training frames: names, 'first-last' ranges, globs; () = all but val_frames
     c.data.val_frames = ()            # validation frames; () = all but train_frames (both (): every frame, in both)
     c.data.resize_long_side = 0       # > 0: frames resized first so their long side has this many pixels
-    c.data.val_whole_frames = False   # training's validation on whole frames, as evaluate.py scores them (one frame per
-                                      # device per call; every validation frame one size), not centre height x width windows
+    c.data.val_whole_frames = False   # training's validation on whole frames, as evaluate.py scores them (one frame
+                                      # per device per call; every validation frame one size), not centre windows
+                                      # of height x width
     c.data.holdout_fraction = 0.0     # > 0: learn from scans alone: each training sample holds out this share of
                                       # its sparse points (seeded per frame and epoch) as its target, instead of
                                       # gt/; validation without gt/ scores held-out points as --holdout does

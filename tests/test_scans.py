@@ -115,7 +115,8 @@ def test_whole_frame_validation_is_evaluates_split(tmp_path):
     root = _scans(tmp_path / "scans")
     c = _data(root, augment=False, val_whole_frames=True)
     v = validation_split(c.data, 3).get(0)
-    assert v["sparse"].shape == (H, W, 1) and validation_split(_data(root).data, 3).get(0)["sparse"].shape == (32, 48, 1)
+    assert v["sparse"].shape == (H, W, 1)
+    assert validation_split(_data(root).data, 3).get(0)["sparse"].shape == (32, 48, 1)
     e = make_eval_dataset(prepare_data_config(c, data_path=str(root)), holdout=0.2).get(0)   # evaluate.py's split
     assert e["name"] == v["name"] == "00004" and _n(v["gt"]) > 0
     for k in ("rgb", "sparse", "gt"):

@@ -624,11 +624,7 @@ def test_metrics_stay_on_the_device_between_log_steps(base_run, tmp_path, monkey
     ref = losses_by_step(base_run[0])
     for r in logged:
         assert r["loss"] == pytest.approx(np.mean([ref[s] for s in range(r["step"] - 7, r["step"] + 1)]), rel=1e-4)
-    assert _checkpoint_steps(tmp_path / "run") == [8, 16]       # checkpoint_every_steps=0: the epoch ends
-
-
-def _checkpoint_steps(workdir) -> list[int]:
-    return sorted(int(p.name) for p in (pathlib.Path(workdir) / "checkpoints").iterdir() if p.name.isdigit())
+    assert ckpt_lib.finished_steps(tmp_path / "run" / "checkpoints") == [8, 16]   # checkpoint_every_steps=0: epoch ends
 
 
 @pytest.mark.slow(reason="trains 12 steps")
@@ -637,7 +633,7 @@ def test_checkpoints_every_n_steps_and_the_last_not_every_epoch_end(tmp_path):
     epoch of a few frames is a few steps long: the 21-frame fine-tune saved its 176 MB state every 2 steps)."""
     cfg = small_config(checkpoint_every_steps=5, keep_checkpoints=10, max_steps=12, eval_every_epochs=100)
     train_lib.train_and_evaluate(cfg, str(tmp_path / "run"))
-    assert _checkpoint_steps(tmp_path / "run") == [5, 10, 12]
+    assert ckpt_lib.finished_steps(tmp_path / "run" / "checkpoints") == [5, 10, 12]
 
 
 # ---------------------------------------------------------------------- fine-tuning (config.init_from)
