@@ -191,8 +191,8 @@ def test_two_processes_equal_one_process_and_resume(tmp_path):
     for r in got:
         assert r["loss"] == pytest.approx(want[r["step"]], rel=1e-5), r["step"]
     assert [r["step"] for r in read_jsonl(dist_dir / "val.jsonl")] == [2, 4]
-    steps = sorted(int(p.name) for p in (dist_dir / "checkpoints").iterdir() if p.name.isdigit())
-    assert steps == [2, 4]
+    from prjax.checkpoint import finished_steps
+    assert finished_steps(dist_dir / "checkpoints") == [2, 4]
     assert json.loads((dist_dir / "config.json").read_text())["batch_size"] == 4
 
 

@@ -75,9 +75,8 @@ def test_trains_end_to_end(base_run):
         assert (workdir / png).stat().st_size > 1000, png
     assert sorted(p.name for p in (workdir / "samples").glob("*.png")) == [
         "val_step0000032.png", "val_step0000064.png"]
-    # last k=3 checkpoints (every 4 steps + epoch ends) and the best one
-    steps = sorted(int(p.name) for p in (workdir / "checkpoints").iterdir() if p.name.isdigit())
-    assert steps == [56, 60, 64]
+    # last k=3 checkpoints (every 4 steps and the last) and the best one
+    assert ckpt_lib.finished_steps(workdir / "checkpoints") == [56, 60, 64]
     best = [int(p.name) for p in (workdir / "best").iterdir() if p.name.isdigit()]
     best_step = min(val, key=lambda r: r["rmse"])["step"]
     assert best == [best_step]
@@ -130,7 +129,7 @@ def test_sigkill_exact_resume_and_checkpoint_fallback(base_run, tmp_path):
         finally:
             proc.wait(timeout=60)
     assert proc.returncode == -signal.SIGKILL
-    done = [int(p.name) for p in (workdir / "checkpoints").iterdir() if p.name.isdigit()]
+    done = ckpt_lib.finished_steps(workdir / "checkpoints")
     assert 8 <= max(done) < 16
 
     s2 = train_lib.train_and_evaluate(small_config(max_steps=16), str(workdir))
@@ -372,8 +371,7 @@ def test_nan_guard_stops_and_keeps_last_good_checkpoint(base_run, tmp_path, monk
     workdir = tmp_path / "run"
     with pytest.raises(train_lib.NonFiniteLossError, match=r"at step 3 .*last good checkpoint is step 2"):
         train_lib.train_and_evaluate(cfg, str(workdir))
-    steps = sorted(int(p.name) for p in (workdir / "checkpoints").iterdir() if p.name.isdigit())
-    assert steps == [2]
+    assert ckpt_lib.finished_steps(workdir / "checkpoints") == [2]
     assert max(losses_by_step(workdir)) == 2
 
 
