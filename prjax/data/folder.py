@@ -272,12 +272,15 @@ def _match_files(images, sparse_dir, gt_dir, k_dir, k_all) -> list[tuple]:
     return frames
 
 
-def check_sizes(frames) -> None:
+def check_sizes(frames) -> list:
     """Every frame's sparse depth and ground truth have its image's size, read from the file headers
     (:func:`prjax.data.io.image_size`: no decoding, so every frame is checked when the dataset is built, not
-    when training first draws it); one DataError naming the first frame that differs."""
+    when training first draws it); one DataError naming the first frame that differs. Returns each frame's
+    image (H, W), None where the header is not read."""
+    sizes = []
     for img, sp, gt, *_ in frames:
         size = image_size(img)
+        sizes.append(size)
         if size is None:
             continue
         for what, path in (("sparse depth", sp), ("ground truth", gt)):
@@ -285,14 +288,14 @@ def check_sizes(frames) -> None:
             if other is not None and other != size:
                 raise DataError(f"frame {img.stem}: RGB and {what} have different sizes: rgb {size[1]}x{size[0]}, "
                                 f"{what} {other[1]}x{other[0]} (W x H): {path}")
+    return sizes
 
 
-def check_one_size(frames, field: str) -> None:
-    """Every frame's image has one size (file headers, as :func:`check_sizes`): frames batched whole, for
-    ``field``; one DataError naming two frames that differ."""
+def check_one_size(frames, sizes, field: str) -> None:
+    """Every frame's image has one size (``sizes``, :func:`check_sizes`'s): frames batched whole, for ``field``;
+    one DataError naming two frames that differ."""
     first = None
-    for img, *_ in frames:
-        size = image_size(img)
+    for (img, *_), size in zip(frames, sizes):
         if size is None:
             continue
         if first is None:
@@ -356,7 +359,7 @@ class FolderDataset:
         self.frames = _match_files(images, None if self.draw else sparse_dir, gt_dir, k_dir, k_all)
         if max_samples and max_samples > 0:
             self.frames = self.frames[:max_samples]
-        check_sizes(self.frames)
+        self.image_sizes = check_sizes(self.frames)     # (H, W) per frame, from the file headers
         self.depth_scale, self.scale_flag = float(depth_scale), scale_flag
         self.height, self.width, self.crop = height, width, crop
         self.K = None if K is None else np.asarray(K, np.float32)

@@ -163,7 +163,7 @@ def validation_split(data_config, seed: int):
     c = _Fields({**_plain(data_config), "height": 0, "width": 0}) if whole else data_config
     val_ds = make_dataset(c, "val", seed)
     if whole:
-        check_one_size(val_ds.frames, "data.val_whole_frames")
+        check_one_size(val_ds.frames, val_ds.image_sizes, "data.val_whole_frames")
     return validation_targets(data_config, val_ds)
 
 
