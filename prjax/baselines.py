@@ -13,6 +13,9 @@ registry :data:`BASELINES`, in the order every table shows them):
   (a Voronoi partition of the image), via OpenCV's distance transform.
 * :func:`mean_fill`: the mean valid depth everywhere (a constant; the floor to beat).
 
+:func:`triangle_spread` is not a fill: the relative depth range of each pixel's Delaunay triangle, where
+linear interpolation is trusted at inference (``model.inference_flat_spread``, :mod:`prjax.model`).
+
 Conventions as everywhere in prjax: depth in metres, 0 = no measurement. Every
 function takes one sparse map, ``(H, W)`` or ``(H, W, 1)``, and returns a dense
 ``(H, W, 1)`` float32 map in metres that is > 0 at every pixel.
@@ -276,6 +279,37 @@ def _linear_inside(d, out, v, u) -> np.ndarray:
     np.clip(out, lo, hi, out=out)                   # barycentric rounding
     out[v, u] = d[v, u]
     return out[..., None].astype(np.float32)
+
+
+def triangle_spread(sparse) -> np.ndarray:
+    """Per pixel, the relative depth range ``(max - min) / min`` of the three corners of the Delaunay triangle
+    of the valid (> 0) points that holds it (the triangulation :func:`linear_fill` interpolates over): small
+    where the corners agree, as on one surface, large across a depth edge. ``inf`` outside the points' convex
+    hull and everywhere for fewer than three points or points on one line (no triangle).
+
+    Returns:
+      (H, W, 1) float32, >= 0.
+
+    Raises:
+      ValueError: as :func:`linear_fill`.
+    """
+    d = _check_sparse(sparse)
+    out = np.full(d.shape, np.inf, np.float32)
+    v, u = np.nonzero(d > 0)
+    if v.size < 3:
+        return out[..., None]
+    with _ONE_BLAS_THREAD.limit(limits=1, user_api="blas"):
+        try:
+            tri = scipy.spatial.Delaunay(np.stack([u, v], axis=1).astype(np.float64))
+        except scipy.spatial.QhullError:      # collinear points: no triangle
+            return out[..., None]
+        corners = d[v, u][tri.simplices]
+        rel = (corners.max(axis=1) - corners.min(axis=1)) / corners.min(axis=1)
+        gy, gx = np.mgrid[0:d.shape[0], 0:d.shape[1]]
+        s = tri.find_simplex(np.stack([gx.ravel(), gy.ravel()], axis=1).astype(np.float64)).reshape(d.shape)
+    inside = s >= 0
+    out[inside] = rel[s[inside]]
+    return out[..., None]
 
 
 def mean_fill(sparse) -> np.ndarray:

@@ -102,6 +102,9 @@ def base_config() -> ml_collections.ConfigDict:
                                       # Delaunay interpolation, on the host: in the data pipeline when training)
     # an inference-time setting (it does not change the parameters; prjax.model.inference_fn):
     c.model.inference_max_side = 0    # > 0: frames with a longer side run at that size, outputs resized back
+    c.model.inference_scales = ()     # also run at the frame resized by each factor (points kept); depths averaged
+    c.model.inference_flat_spread = 0.0   # > 0: towards linear interpolation on flat Delaunay triangles:
+                                      # depth = linear + min(1, spread / this) (depth - linear) (RESEARCH.md O36)
 
     # --- loss (prjax/losses.py) ---
     c.loss = ml_collections.ConfigDict()
@@ -390,6 +393,9 @@ def _check_model(config, need) -> None:
          f"model.inference_max_side={m.inference_max_side}: an inference-time setting (evaluate / predict); "
          "training runs at the frame size: set data.resize_long_side (folder frames) and the run saves it as "
          "its model.inference_max_side")
+    for field in ("inference_scales", "inference_flat_spread"):
+        need(not m.get(field), f"model.{field}={m.get(field)!r}: an inference-time setting (evaluate / predict), "
+             "not one of training")
     need(config.loss.residual_from_depth in RESIDUAL_FROM_DEPTH,
          f"loss.residual_from_depth={config.loss.residual_from_depth!r}: expected one of {RESIDUAL_FROM_DEPTH}")
     need(config.loss.residual_target in RESIDUAL_TARGETS,

@@ -49,8 +49,9 @@ from prjax import losses
 from prjax import portable
 from prjax import pr
 from prjax import prior as prior_lib
-from prjax.baselines import linear_fill
+from prjax.baselines import linear_fill, triangle_spread
 from prjax.data.io import resize_points, working_size
+from prjax.errors import ConfigError
 from prjax.layers import ConvBNReLU, DeconvBNReLU, ResNet18Encoder, check_conv_impl, conv_init
 
 OUTPUT_KEYS = ("depth", "logits", "refined_logits", "probabilities", "confidence", "plane_index", "residual",
@@ -404,21 +405,74 @@ def _inference_fn(model_config: ml_collections.FrozenConfigDict, keys: tuple) ->
 
     linear = model_config.get("prior_fill", "pushpull") == "linear" and model_config.get("prior") == "pyramid"
     max_side = int(model_config.get("inference_max_side", 0) or 0)
-    if not linear and not max_side:
+    scales, flat = multiscale_settings(model_config)
+    if not linear and not max_side and not scales and not flat:
         return infer
+
+    def at_size(variables, rgb, sparse, size, keep, prior=None):
+        """The network at working ``size`` (its prior there: ``prior``, if given, at the frame's size), the outputs
+        back at the frame's size."""
+        if size == tuple(np.shape(rgb)[1:3]):
+            if linear and prior is None:
+                prior = prior_dense_for(sparse)
+            return infer(variables, rgb, sparse, prior if linear else None, keep=keep)
+        small_rgb, small_sparse = resize_inputs(rgb, sparse, size)
+        return resize_outputs(infer(variables, small_rgb, small_sparse, prior_dense_for(small_sparse) if linear
+                                    else None, keep=False), np.shape(rgb)[1:3])
 
     def infer_host(variables, rgb, sparse):
         h, w = np.shape(rgb)[1:3]
-        size = working_size(h, w, max_side)
-        if size == (h, w):
-            return infer(variables, rgb, sparse, prior_dense_for(sparse) if linear else None)
-        small_rgb, small_sparse = resize_inputs(rgb, sparse, size)
-        out = resize_outputs(infer(variables, small_rgb, small_sparse, prior_dense_for(small_sparse) if linear
-                                    else None, keep=False), (h, w))
+        gh, gw = working_size(h, w, max_side)
+        if (not scales and not flat) or "depth" not in keys:
+            out = at_size(variables, rgb, sparse, (gh, gw), keep=True)
+            if (gh, gw) == (h, w):
+                return out
+        else:
+            lin = prior_dense_for(sparse) if flat or linear else None      # one linear fill for the prior and the blend
+            out = {k: np.asarray(v) for k, v in at_size(variables, rgb, sparse, (gh, gw), False, lin).items()}
+            out["depth"] = multiscale_depth(out["depth"], [
+                at_size(variables, rgb, sparse, (max(4, round(gh * f)), max(4, round(gw * f))), keep=False)["depth"]
+                for f in scales], sparse, flat, lin)
         # the measured points beyond the range at the frame's own pixels (not smeared by the resize)
         return {k: np.asarray(v) for k, v in inference_outputs(out, sparse, keys).items()}
 
     return infer_host
+
+
+def multiscale_settings(model_config) -> tuple[tuple[float, ...], float]:
+    """``model.inference_scales`` (factors > 0) and ``model.inference_flat_spread`` (>= 0) of a config, checked
+    (a ConfigError line otherwise)."""
+    raw = model_config.get("inference_scales", ()) or ()
+    raw = (raw,) if isinstance(raw, (int, float)) else tuple(raw)
+    try:
+        scales = tuple(float(f) for f in raw)
+        flat = float(model_config.get("inference_flat_spread", 0.0) or 0.0)
+    except (TypeError, ValueError) as e:
+        raise ConfigError(f"model.inference_scales={raw!r} / model.inference_flat_spread: expected numbers ({e})") from e
+    if not all(np.isfinite(f) and f > 0 for f in scales):
+        raise ConfigError(f"model.inference_scales={raw!r}: every factor must be finite and > 0")
+    if not (np.isfinite(flat) and flat >= 0):
+        raise ConfigError(f"model.inference_flat_spread={flat!r}: must be finite and >= 0 (0 = off)")
+    return scales, flat
+
+
+def multiscale_depth(depth, extra, sparse, flat: float, linear=None) -> np.ndarray:
+    """The inference-time read-out of ``model.inference_scales`` / ``inference_flat_spread`` (RESEARCH.md O36):
+    the mean of the network's ``depth`` (B, H, W, 1) at the working size and its depths at the other scales
+    (``extra``, each resized back to (H, W)); with ``flat`` > 0, pulled towards the linear interpolation of the
+    points where their Delaunay triangle is flat: ``linear + min(1, spread / flat) (mean - linear)``
+    (:func:`prjax.baselines.triangle_spread`; outside the points' hull the mean is kept). ``linear``: that
+    interpolation (B, H, W, 1) if already computed (:func:`prior_dense_for`)."""
+    mean = np.mean([np.asarray(depth, np.float32)] + [np.asarray(d, np.float32) for d in extra], axis=0)
+    if not flat:
+        return mean
+    sp = np.asarray(sparse, np.float32)
+    for i, s in enumerate(sp):
+        if (s > 0).any():
+            lin = linear_fill(s) if linear is None else np.asarray(linear[i], np.float32)
+            w = np.minimum(1.0, triangle_spread(s) / flat)
+            mean[i] = lin + w * (mean[i] - lin)
+    return mean
 
 
 def inference_fn(model_config, keys: Sequence[str] = INFERENCE_KEYS) -> Callable:
@@ -429,12 +483,15 @@ def inference_fn(model_config, keys: Sequence[str] = INFERENCE_KEYS) -> Callable
     One function per model config (cached), compiled once per input shape; the variables are an
     argument, so every checkpoint of one config shares it.
 
-    Two inference-time settings of ``config.model`` (they do not change the parameters):
+    Inference-time settings of ``config.model`` (they do not change the parameters):
     ``prior_fill="linear"`` feeds the prior branch the Delaunay linear interpolation of the points
     (computed on the host) instead of the in-graph push-pull; ``inference_max_side=N`` runs frames whose
     long side exceeds N at that size (points kept, RGB area-averaged) and resizes the outputs back, so
-    the network sees scenes at about the scale it was trained at (pretrained/RESEARCH.md). With either,
-    the function is a host wrapper around the compiled network (NumPy outputs).
+    the network sees scenes at about the scale it was trained at (pretrained/RESEARCH.md);
+    ``inference_scales`` also runs it at the working size times each factor and averages the depths, and
+    ``inference_flat_spread`` pulls the depth to linear interpolation on flat triangles
+    (:func:`multiscale_depth`; the other outputs are the working size's). With any of them, the function is
+    a host wrapper around the compiled network (NumPy outputs).
 
     At a sparse point beyond the model's range the depth is the measured value (:func:`inference_outputs`,
     the decision documented in :mod:`prjax.depth`), at the frame's own resolution.

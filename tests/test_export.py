@@ -182,3 +182,24 @@ def test_a_folder_out_suggests_the_formats_file_name(tmp_path, capsys, fmt, name
                              "--out", tmp_path / "folder"], capsys)
     assert code == 2 and err == (f"error: --out {tmp_path / 'folder'} is a folder: give the export's file name, e.g. "
                                  f"{tmp_path / 'folder' / name}\n"), err
+
+
+@pytest.mark.parametrize("fields", [dict(inference_scales=(0.75, 1.25)), dict(inference_flat_spread=0.2)],
+                         ids=["scales", "flat_spread"])
+def test_the_multisize_readout_is_refused_by_both_formats_with_the_override(fields):
+    """model.inference_scales / inference_flat_spread run the network several times on the host: neither a
+    jax.export file nor an ONNX graph holds them, and the one-line error names the overrides that drop them."""
+    import types
+
+    from prjax.config import base_config
+    from prjax.errors import UsageError
+
+    cfg = base_config()
+    for k, v in fields.items():
+        cfg.model[k] = v
+    ck = types.SimpleNamespace(variables={}, model=None, config=cfg)
+    for call in (lambda: export_lib.export_checkpoint(ck, 64, 96), lambda: export_lib.onnx_spec(cfg.model, 64, 96)):
+        with pytest.raises(UsageError, match=r"--config.model.inference_scales='\(\)' "
+                                             r"--config.model.inference_flat_spread=0") as e:
+            call()
+        assert f"model.{next(iter(fields))}=" in str(e.value) and "\n" not in str(e.value)

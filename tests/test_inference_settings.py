@@ -1,6 +1,7 @@
 """The inference-time settings of prjax.model.inference_fn: model.prior_fill="linear" (the prior branch
-gets the host's Delaunay interpolation) and model.inference_max_side (large frames run at a smaller
-size, the outputs resized back), against independent computations."""
+gets the host's Delaunay interpolation), model.inference_max_side (large frames run at a smaller
+size, the outputs resized back) and model.inference_scales / inference_flat_spread (the depths at several
+sizes averaged, pulled towards linear interpolation on flat triangles), against independent computations."""
 import cv2
 import jax
 import numpy as np
@@ -8,7 +9,7 @@ import pytest
 
 from conftest import config_with
 from prjax import model as model_lib
-from prjax.baselines import linear_fill
+from prjax.baselines import linear_fill, triangle_spread
 from prjax.config import validate_config
 from prjax.errors import ConfigError
 
@@ -117,6 +118,9 @@ def test_training_refuses_the_inference_settings():
     it, issue 21), but only for a model with a prior branch."""
     with pytest.raises(ConfigError, match="inference-time setting"):
         validate_config(config_with("pretrain_indoor", {"model.inference_max_side": 256}))
+    for field, value in (("inference_scales", (0.75,)), ("inference_flat_spread", 0.2)):
+        with pytest.raises(ConfigError, match=f"model.{field}=.*an inference-time setting"):
+            validate_config(config_with("pretrain_indoor", {f"model.{field}": value}))
     validate_config(config_with("pretrain_indoor", {"model.prior_fill": "linear"}))
     with pytest.raises(ConfigError, match="needs model.prior='pyramid'"):
         validate_config(config_with("pretrain_indoor", {"model.prior_fill": "linear", "model.prior": "none",
@@ -172,10 +176,12 @@ def test_prior_gate_starts_as_the_half_blend_of_the_loaded_network_and_its_prior
 @pytest.mark.parametrize("override,message", [
     ("model.inferense_max_side=256", "unknown config field 'model.inferense_max_side' (in "
      "--config.model.inferense_max_side=256); did you mean model.inference_max_side? (of model.*, only model.dtype, "
-     "model.prior_fill, model.inference_max_side can be overridden: the checkpoint fixes the rest)"),
+     "model.prior_fill, model.inference_max_side, model.inference_scales, model.inference_flat_spread can be "
+     "overridden: the checkpoint fixes the rest)"),
     ("model.num_plane=16", "did you mean model.num_planes or "),
     ("model.num_planes=16", "--config.model.num_planes: the model settings come from the checkpoint's saved config "
-     "and cannot be overridden (of model.*, only model.dtype, model.prior_fill, model.inference_max_side can)"),
+     "and cannot be overridden (of model.*, only model.dtype, model.prior_fill, model.inference_max_side, "
+     "model.inference_scales, model.inference_flat_spread can)"),
 ])
 def test_a_model_override_at_inference_names_what_can_be_overridden(override, message, tmp_path):
     """Issue 30: a typo in a model.* override of predict / evaluate gets a "did you mean" and the fields that can be
@@ -185,3 +191,51 @@ def test_a_model_override_at_inference_names_what_can_be_overridden(override, me
     with pytest.raises(ConfigError) as e:
         load_for_inference(tmp_path / "none", None, ["data.val_size=2", override])
     assert message in str(e.value) and "\n" not in str(e.value)
+
+
+def test_triangle_spread_by_hand():
+    """One triangle (2 m, 2 m, 3 m corners): (3 - 2) / 2 inside it, inf outside the hull; no triangle: inf."""
+    d = np.zeros((10, 10), np.float32)
+    d[0, 0], d[0, 9], d[9, 0] = 2.0, 2.0, 3.0
+    s = triangle_spread(d)[..., 0]
+    assert s.shape == (10, 10) and s.dtype == np.float32
+    np.testing.assert_allclose(s[[0, 1, 2, 0, 4], [0, 1, 5, 9, 4]], 0.5)
+    assert np.isinf(s[9, 9]) and np.isinf(s[6, 6])                 # beyond the hypotenuse
+    d[3, 9] = 2.0             # Delaunay: the diagonal (0, 0)-(3, 9); (0, 0), (0, 9), (3, 9) is flat, the other not
+    s = triangle_spread(d)[..., 0]
+    assert s[1, 8] == 0.0 and s[1, 1] == pytest.approx(0.5) and np.isinf(s[9, 9])
+    collinear = np.zeros((10, 10), np.float32)
+    collinear[2, 1], collinear[2, 5], collinear[2, 8] = 1.0, 2.0, 3.0
+    assert np.isinf(triangle_spread(collinear)).all() and np.isinf(triangle_spread(collinear[:, :6])).all()
+
+
+def test_multiscale_depth_is_the_mean_of_the_sizes_then_the_flat_blend(net):
+    """model.inference_scales: the mean of the depth at the frame's size and at each scale (resized back, as
+    inference_max_side does); with model.inference_flat_spread s: linear + min(1, spread / s) (mean - linear)."""
+    mc, model, variables, rgb, sparse, _ = net
+    native = np.asarray(_forward(model, mc, variables, rgb, sparse)["depth"])[0, ..., 0]
+    small_rgb, small_sparse = model_lib.resize_inputs(rgb, sparse, (16, 24))
+    half = cv2.resize(np.asarray(_forward(model, mc, variables, small_rgb, small_sparse)["depth"])[0, ..., 0], (W, H),
+                      interpolation=cv2.INTER_LINEAR)
+    mean = (native + half) / 2
+    got = model_lib.inference_fn(_with(mc, inference_scales=(0.5,)))(variables, rgb, sparse)
+    np.testing.assert_allclose(np.asarray(got["depth"])[0, ..., 0], mean, rtol=1e-5, atol=1e-5)
+    assert np.abs(mean - native).max() > 1e-3                      # the second size matters
+    blend = model_lib.inference_fn(_with(mc, inference_scales=(0.5,), inference_flat_spread=0.3))(variables, rgb, sparse)
+    lin, spread = linear_fill(sparse[0])[..., 0], triangle_spread(sparse[0])[..., 0]
+    w = np.clip(spread / 0.3, 0, 1)
+    assert 0 < w.min() < 1 and (w == 1).any()
+    np.testing.assert_allclose(np.asarray(blend["depth"])[0, ..., 0], lin + w * (mean - lin), rtol=1e-5, atol=1e-5)
+    assert {k: np.shape(v) for k, v in blend.items() if k != "planes"} == {
+        "depth": (1, H, W, 1), "plane_index": (1, H, W, 1), "confidence": (1, H, W, 1)}
+
+
+@pytest.mark.parametrize("fields,message", [
+    (dict(inference_scales=(0.0,)), r"model.inference_scales=\(0.0,\): every factor must be finite and > 0"),
+    (dict(inference_scales=(float("nan"),)), "every factor must be finite and > 0"),
+    (dict(inference_flat_spread=-0.1), r"model.inference_flat_spread=-0.1: must be finite and >= 0"),
+])
+def test_bad_multiscale_settings_are_one_line(net, fields, message):
+    mc = net[0]
+    with pytest.raises(ConfigError, match=message):
+        model_lib.inference_fn(_with(mc, **fields))

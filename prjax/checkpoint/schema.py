@@ -8,7 +8,7 @@ from prjax.errors import IncompatibleCheckpointError
 
 # config.model fields that may differ between a checkpoint and the resuming run or the
 # evaluating config (they do not change the parameters or what the outputs mean).
-COMPATIBLE_MODEL_FIELDS = ("dtype", "prior_fill", "inference_max_side")
+COMPATIBLE_MODEL_FIELDS = ("dtype", "prior_fill", "inference_max_side", "inference_scales", "inference_flat_spread")
 # Model fields that add a part to a network: config.init_from may start a network with it from one without
 # it (the new part's parameters start from their initialisation; checkpoint.load_init_variables).
 ADDED_MODEL_FIELDS = ("prior_gate",)

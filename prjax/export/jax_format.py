@@ -30,13 +30,16 @@ def export_checkpoint(ck, height: int, width: int, platforms: Sequence[str] | No
         raise UsageError(f"--height and --width must be positive, got {height}x{width}")
     leaves, treedef = jax.tree.flatten(ck.variables)
     model, mc = ck.model, ck.config.model
-    host = [f"model.{k}={mc.get(k)!r}" for k, off in (("prior_fill", "pushpull"), ("inference_max_side", 0))
-            if mc.get(k, off) != off]
+    host = [f"model.{k}={mc.get(k)!r}" for k, off in (("prior_fill", "pushpull"), ("inference_max_side", 0),
+                                                     ("inference_scales", ()), ("inference_flat_spread", 0.0))
+            if (mc.get(k) or off) != off]
     if host:
         raise UsageError(f"{', '.join(host)} run on the host around the network and cannot be in a jax.export "
-                         "file: use --format onnx (its helper prjax.export.onnx_inputs runs them on the host), or "
-                         "export the network alone with --config.model.prior_fill=pushpull "
-                         "--config.model.inference_max_side=0 (then resize your frames and points yourself)")
+                         "file: use --format onnx (its helper prjax.export.onnx_inputs runs model.prior_fill and "
+                         "model.inference_max_side on the host; the multi-size read-out it refuses too), "
+                         "or export the network alone with --config.model.prior_fill=pushpull "
+                         "--config.model.inference_max_side=0 --config.model.inference_scales='()' "
+                         "--config.model.inference_flat_spread=0 (then resize your frames and points yourself)")
 
     def infer(weights, rgb, sparse):
         out = forward(model, mc, jax.tree.unflatten(treedef, weights), rgb, sparse)

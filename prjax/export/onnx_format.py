@@ -30,6 +30,11 @@ def onnx_spec(model_config, height: int, width: int) -> dict:
     if height < 1 or width < 1:
         raise UsageError(f"--height and --width must be positive, got {height}x{width}")
     mc = model_config
+    if mc.get("inference_scales") or mc.get("inference_flat_spread"):
+        raise UsageError(f"model.inference_scales={tuple(mc.get('inference_scales') or ())} / model.inference_flat_spread="
+                         f"{mc.get('inference_flat_spread')} run the network at several sizes on the host and are not in "
+                         "an ONNX graph: export the single-size network with --config.model.inference_scales='()' "
+                         "--config.model.inference_flat_spread=0")
     max_side = int(mc.get("inference_max_side", 0) or 0)
     gh, gw = working_size(height, width, max_side)
     prior = (mc.name == "prnet" and mc.get("prior", "none") == "pyramid"
