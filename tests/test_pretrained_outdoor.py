@@ -28,6 +28,8 @@ def test_found_by_name_with_its_inference_settings(tmp_path, monkeypatch):
     cfg = ck.config.model
     assert (cfg.num_planes, cfg.max_depth, cfg.prior_fill, cfg.prior_gate) == (16, 90.0, "linear", True)
     assert cfg.inference_max_side == 0                 # native resolution: trained on crops of native frames
+    # the read-out of RESEARCH.md O36: also at 0.75x and 1.25x, pulled to linear on flat triangles
+    assert tuple(cfg.inference_scales) == (0.75, 1.25) and cfg.inference_flat_spread == 0.2
     info = (SHIPPED / "MODEL.md").read_text()
     assert "pretrained/recipe_outdoor.sh" in info and "git revision" in info
     assert sum(p.stat().st_size for p in SHIPPED.rglob("*") if p.is_file()) < 60e6
