@@ -23,7 +23,7 @@ import numpy as np
 from prjax import enable_compilation_cache
 from prjax import evaluate as ev
 from prjax.checkpoint import load_checkpoint
-from prjax.model import inference_fn
+from prjax.model import inference_fn, single_size
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "pretrained"))
 import report_outdoor as ro  # noqa: E402
@@ -48,9 +48,7 @@ def main(argv=None) -> int:
     enable_compilation_cache()
     ck = load_checkpoint(a.checkpoint, which="latest")
     shipped = ck.config.model
-    single = shipped.copy_and_resolve_references()
-    single.inference_scales, single.inference_flat_spread = (), 0.0
-    fns = {"shipped": inference_fn(shipped), "single_size": inference_fn(single)}
+    fns = {"shipped": inference_fn(shipped), "single_size": inference_fn(single_size(shipped))}
     root = ro.REALDATA.resolve()
     res = {"cpu": cpu_model(), "checkpoint": a.checkpoint, "repeats": a.repeats,
            "read_out": {"inference_scales": list(shipped.get("inference_scales") or ()),

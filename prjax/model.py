@@ -456,6 +456,14 @@ def multiscale_settings(model_config) -> tuple[tuple[float, ...], float]:
     return scales, flat
 
 
+def single_size(model_config) -> ml_collections.ConfigDict:
+    """A copy of ``model_config`` with the multi-size read-out off (``inference_scales=()``,
+    ``inference_flat_spread=0``): the network at its working size alone."""
+    mc = ml_collections.ConfigDict(model_config.to_dict() if hasattr(model_config, "to_dict") else dict(model_config))
+    mc.inference_scales, mc.inference_flat_spread = (), 0.0
+    return mc
+
+
 def multiscale_depth(depth, extra, sparse, flat: float, linear=None) -> np.ndarray:
     """The inference-time read-out of ``model.inference_scales`` / ``inference_flat_spread`` (RESEARCH.md O36):
     the mean of the network's ``depth`` (B, H, W, 1) at the working size and its depths at the other scales

@@ -221,6 +221,8 @@ def test_multiscale_depth_is_the_mean_of_the_sizes_then_the_flat_blend(net):
     got = model_lib.inference_fn(_with(mc, inference_scales=(0.5,)))(variables, rgb, sparse)
     np.testing.assert_allclose(np.asarray(got["depth"])[0, ..., 0], mean, rtol=1e-5, atol=1e-5)
     assert np.abs(mean - native).max() > 1e-3                      # the second size matters
+    one = model_lib.inference_fn(model_lib.single_size(_with(mc, inference_scales=(0.5,), inference_flat_spread=0.3)))
+    np.testing.assert_allclose(np.asarray(one(variables, rgb, sparse)["depth"])[0, ..., 0], native, rtol=1e-5, atol=1e-5)
     blend = model_lib.inference_fn(_with(mc, inference_scales=(0.5,), inference_flat_spread=0.3))(variables, rgb, sparse)
     lin, spread = linear_fill(sparse[0])[..., 0], triangle_spread(sparse[0])[..., 0]
     w = np.clip(spread / 0.3, 0, 1)

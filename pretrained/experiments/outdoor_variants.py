@@ -21,7 +21,7 @@ import report_outdoor as ro  # noqa: E402
 from prjax import baselines as bl, enable_compilation_cache, evaluate as ev  # noqa: E402
 from prjax.checkpoint import load_checkpoint  # noqa: E402
 from prjax.metrics import depth_metrics  # noqa: E402
-from prjax.model import inference_fn  # noqa: E402
+from prjax.model import inference_fn, single_size  # noqa: E402
 
 KEYS = ("depth", "pr_depth", "gate", "planes", "plane_index", "residual")
 
@@ -47,7 +47,7 @@ def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     enable_compilation_cache()
     ck = load_checkpoint(argv[0] if argv else "pretrained/outdoor", which="latest")
-    fn = inference_fn(ck.config.model, keys=KEYS)
+    fn = inference_fn(single_size(ck.config.model), keys=KEYS)    # the read-outs below start from one size (O36)
     root = ro.REALDATA.resolve()
     for key, spec in ro.SETS.items():
         ds = ev.make_eval_dataset(ro.eval_config(ck, root, spec), holdout=spec.get("holdout", 0.0))

@@ -9,8 +9,11 @@ report_outdoor.py's three real sets and on the PandaSet validation frames with 2
 out (``pandaset_val_holdout``: the same sensor as target, the set the blend is chosen on), read-outs of one
 checkpoint that need no training:
 
-* ``net``, ``linear``: the model as shipped, and linear interpolation of the same points;
-* ``oracle``: per pixel the better of the two (a bound on any blend of them, not a method);
+* ``net``, ``linear``: the network's single-size read-out (the checkpoint's ``model.inference_scales`` and
+  ``inference_flat_spread`` are switched off: pretrained/outdoor has this O36's read-out in its config.json), and
+  linear interpolation of the same points;
+* ``oracle``: per pixel the better of the two (a bound on choosing per pixel between them, not on averaging them;
+  not a method);
 * ``spread<s>``: linear + w (net - linear), ``w = min(1, spread / s)``, where ``spread`` is the relative depth
   range (max - min) / min of the corners of the pixel's Delaunay triangle (w = 1 outside the hull);
 * ``dist<k>``: the same with ``w = min(1, distance to the nearest point / k px)``;
@@ -39,7 +42,7 @@ import report_outdoor as ro  # noqa: E402
 from prjax import baselines as bl, enable_compilation_cache, evaluate as ev  # noqa: E402
 from prjax.checkpoint import load_checkpoint  # noqa: E402
 from prjax.metrics import depth_metrics  # noqa: E402
-from prjax.model import inference_fn, resize_inputs, resize_outputs  # noqa: E402
+from prjax.model import inference_fn, resize_inputs, resize_outputs, single_size  # noqa: E402
 
 SPREADS = (0.01, 0.02, 0.05, 0.1, 0.2)
 DISTS = (2, 4, 8)
@@ -94,7 +97,7 @@ def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     enable_compilation_cache()
     ck = load_checkpoint(argv[0] if argv else "pretrained/outdoor", which="latest")
-    fn = inference_fn(ck.config.model, keys=("depth",))
+    fn = inference_fn(single_size(ck.config.model), keys=("depth",))
     root = ro.REALDATA.resolve()
     for key, spec in SETS.items():
         ds = ev.make_eval_dataset(ro.eval_config(ck, root, spec), holdout=spec.get("holdout", 0.0))
