@@ -264,12 +264,19 @@ def linear_fill(sparse) -> np.ndarray:
         return _linear_inside(d, out, v, u)
 
 
+def _delaunay(v, u):
+    """The Delaunay triangulation of the points at rows ``v``, columns ``u`` (pixel coordinates x = u, y = v),
+    the one :func:`linear_fill` and :func:`triangle_spread` share; None for collinear points (no triangle)."""
+    try:
+        return scipy.spatial.Delaunay(np.stack([u, v], axis=1).astype(np.float64))
+    except scipy.spatial.QhullError:
+        return None
+
+
 def _linear_inside(d, out, v, u) -> np.ndarray:
     """:func:`linear_fill` inside the convex hull of the points (``out`` holds the nearest fill)."""
-    pts = np.stack([u, v], axis=1).astype(np.float64)
-    try:
-        tri = scipy.spatial.Delaunay(pts)
-    except scipy.spatial.QhullError:      # collinear points: no triangle
+    tri = _delaunay(v, u)
+    if tri is None:
         return out[..., None]
     gy, gx = np.mgrid[0:d.shape[0], 0:d.shape[1]]
     lin = scipy.interpolate.LinearNDInterpolator(tri, d[v, u].astype(np.float64))(gx, gy)
@@ -299,9 +306,8 @@ def triangle_spread(sparse) -> np.ndarray:
     if v.size < 3:
         return out[..., None]
     with _ONE_BLAS_THREAD.limit(limits=1, user_api="blas"):
-        try:
-            tri = scipy.spatial.Delaunay(np.stack([u, v], axis=1).astype(np.float64))
-        except scipy.spatial.QhullError:      # collinear points: no triangle
+        tri = _delaunay(v, u)
+        if tri is None:
             return out[..., None]
         corners = d[v, u][tri.simplices]
         rel = (corners.max(axis=1) - corners.min(axis=1)) / corners.min(axis=1)

@@ -428,7 +428,8 @@ def _inference_fn(model_config: ml_collections.FrozenConfigDict, keys: tuple) ->
             if (gh, gw) == (h, w):
                 return out
         else:
-            lin = prior_dense_for(sparse) if flat or linear else None      # one linear fill for the prior and the blend
+            # one linear fill at the frame's size for the prior (when the network runs there) and the blend
+            lin = prior_dense_for(sparse) if flat or (linear and (gh, gw) == (h, w)) else None
             out = {k: np.asarray(v) for k, v in at_size(variables, rgb, sparse, (gh, gw), False, lin).items()}
             out["depth"] = multiscale_depth(out["depth"], [
                 at_size(variables, rgb, sparse, (max(4, round(gh * f)), max(4, round(gw * f))), keep=False)["depth"]

@@ -77,7 +77,7 @@ def test_trains_end_to_end(base_run):
         "val_step0000032.png", "val_step0000064.png"]
     # last k=3 checkpoints (every 4 steps and the last) and the best one
     assert ckpt_lib.finished_steps(workdir / "checkpoints") == [56, 60, 64]
-    best = [int(p.name) for p in (workdir / "best").iterdir() if p.name.isdigit()]
+    best = ckpt_lib.finished_steps(workdir / "best")
     best_step = min(val, key=lambda r: r["rmse"])["step"]
     assert best == [best_step]
 
