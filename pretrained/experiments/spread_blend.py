@@ -93,13 +93,17 @@ def variants(fn, variables, s) -> dict:
     return out
 
 
-def main(argv=None) -> int:
+def score_sets(variants, argv=None, keys=tuple(SETS), width: int = 11) -> int:
+    """Scores ``variants(fn, variables, sample) -> {name: (H, W) depth}`` of the checkpoint ``argv[0]`` (default
+    pretrained/outdoor; ``fn``: its single-size read-out) on the sets ``keys`` of SETS, in that order; prints each
+    set's RMSE / MAE [m] (means over frames) and the ratios to its ``linear``."""
     argv = sys.argv[1:] if argv is None else argv
     enable_compilation_cache()
     ck = load_checkpoint(argv[0] if argv else "pretrained/outdoor", which="latest")
     fn = inference_fn(single_size(ck.config.model), keys=("depth",))
     root = ro.REALDATA.resolve()
-    for key, spec in SETS.items():
+    for key in keys:
+        spec = SETS[key]
         ds = ev.make_eval_dataset(ro.eval_config(ck, root, spec), holdout=spec.get("holdout", 0.0))
         scores = {}
         for i in range(len(ds)):
@@ -110,10 +114,13 @@ def main(argv=None) -> int:
         mean = {k: np.mean(v, axis=0) for k, v in scores.items()}
         print(key, flush=True)
         for name, (rmse, mae) in mean.items():
-            print(f"  {name:11s} {rmse:.4f} / {mae:.4f}   {rmse / mean['linear'][0]:.3f}x / {mae / mean['linear'][1]:.3f}x",
+            print(f"  {name:{width}s} {rmse:.4f} / {mae:.4f}   {rmse / mean['linear'][0]:.3f}x / {mae / mean['linear'][1]:.3f}x",
                   flush=True)
     return 0
 
+
+def main(argv=None) -> int:
+    return score_sets(variants, argv)
 
 if __name__ == "__main__":
     sys.exit(main())

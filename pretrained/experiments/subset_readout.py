@@ -27,15 +27,11 @@ import zlib
 
 import numpy as np
 
-sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
-import report_outdoor as ro  # noqa: E402
-from spread_blend import SETS  # noqa: E402
+from spread_blend import score_sets  # noqa: E402
 
-from prjax import baselines as bl, enable_compilation_cache, evaluate as ev  # noqa: E402
-from prjax.checkpoint import load_checkpoint  # noqa: E402
-from prjax.metrics import depth_metrics  # noqa: E402
-from prjax.model import inference_fn, resize_inputs, resize_outputs, single_size  # noqa: E402
+from prjax import baselines as bl  # noqa: E402
+from prjax.model import resize_inputs, resize_outputs  # noqa: E402
 
 SIZES = (0.75, 1.0, 1.25)
 N_SUBSETS = 16                       # of keep 0.8: K = 4, 8, 16 are its first K
@@ -43,7 +39,7 @@ OTHER_KEEPS = (0.7, 0.6)             # K = 4 each
 
 
 def subsets(sparse, n: int, keep: float) -> list[np.ndarray]:
-    """``n`` subsets of the (H, W, 1) points: subset k keeps a point where ``default_rng([k, crc32(points)])``'s
+    """``n`` subsets of the (H, W, 1) points: subset k keeps a point where ``default_rng([k, crc32(points), keep in %])``'s
     uniform draw over the pixels is below ``keep``."""
     seed = zlib.crc32(np.ascontiguousarray(sparse, np.float32).tobytes())
     return [np.where((sparse > 0) & (np.random.default_rng([k, seed, round(keep * 100)]).random(sparse.shape) < keep),
@@ -85,26 +81,8 @@ def variants(fn, variables, s) -> dict:
 
 
 def main(argv=None) -> int:
-    argv = sys.argv[1:] if argv is None else argv
-    enable_compilation_cache()
-    ck = load_checkpoint(argv[0] if argv else "pretrained/outdoor", which="latest")
-    fn = inference_fn(single_size(ck.config.model), keys=("depth",))
-    root = ro.REALDATA.resolve()
-    for key in ("pandaset_val_holdout", "pandaset_val", "kitti_scans", "kitti_crops"):   # PandaSet chooses first
-        spec = SETS[key]
-        ds = ev.make_eval_dataset(ro.eval_config(ck, root, spec), holdout=spec.get("holdout", 0.0))
-        scores = {}
-        for i in range(len(ds)):
-            s = ds.get(i)
-            for name, pred in variants(fn, ck.variables, s).items():
-                r = depth_metrics(pred[None, ..., None], s["gt"][None])
-                scores.setdefault(name, []).append((float(r["rmse"][0]), float(r["mae"][0])))
-        mean = {k: np.mean(v, axis=0) for k, v in scores.items()}
-        print(key, flush=True)
-        for name, (rmse, mae) in mean.items():
-            print(f"  {name:16s} {rmse:.4f} / {mae:.4f}   {rmse / mean['linear'][0]:.3f}x / {mae / mean['linear'][1]:.3f}x",
-                  flush=True)
-    return 0
+    return score_sets(variants, argv, keys=("pandaset_val_holdout", "pandaset_val", "kitti_scans", "kitti_crops"),
+                      width=16)                                             # PandaSet chooses: first
 
 
 if __name__ == "__main__":
