@@ -41,9 +41,11 @@ __all__ = [
     "classical_fill",
     "diamond_kernel",
     "fill_batch",
+    "flat_weight",
     "linear_fill",
     "mean_fill",
     "nearest_fill",
+    "triangle_spread",
 ]
 
 
@@ -316,6 +318,16 @@ def triangle_spread(sparse) -> np.ndarray:
     inside = s >= 0
     out[inside] = rel[s[inside]]
     return out[..., None]
+
+
+def flat_weight(sparse, flat: float) -> np.ndarray:
+    """``min(1, spread / flat)`` per pixel (:func:`triangle_spread`): 0 where the pixel's Delaunay triangle is
+    flat, 1 across depth edges, outside the points' hull and for ``flat`` = 0. How far a depth keeps its
+    departure from linear interpolation in ``linear + w (depth - linear)``: the read-out of
+    ``model.inference_flat_spread`` and the training depth of ``loss.flat_spread``. (H, W, 1) float32 in [0, 1]."""
+    if not flat:
+        return np.ones(np.shape(sparse)[:2] + (1,), np.float32)
+    return np.minimum(1.0, triangle_spread(sparse) / np.float32(flat)).astype(np.float32)
 
 
 def mean_fill(sparse) -> np.ndarray:

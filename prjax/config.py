@@ -114,6 +114,9 @@ def base_config() -> ml_collections.ConfigDict:
                                       # (|gt - planes-only depth| < d_step / 2; prjax/losses.py)
     c.loss.residual_target = "nearest_plane"  # what L_R pulls r_pred to: "nearest_plane" (the paper's r_gt) |
                                       # "readout" ((gt - planes-only depth) / d_step: what the read-out needs)
+    c.loss.flat_spread = 0.0          # > 0 (with model.prior_fill="linear"): the L1 on the final depth sees it pulled
+                                      # to the linear prior on flat triangles, as model.inference_flat_spread pulls it
+                                      # at inference: prior + min(1, spread / this) (depth - prior) (RESEARCH.md O38)
 
     # --- data (prjax/data/) ---
     c.data = ml_collections.ConfigDict()
@@ -396,6 +399,10 @@ def _check_model(config, need) -> None:
     for field in ("inference_scales", "inference_flat_spread"):
         need(not m.get(field), f"model.{field}={m.get(field)!r}: an inference-time setting (evaluate / predict), "
              "not one of training")
+    flat = config.loss.get("flat_spread", 0.0)
+    need(math.isfinite(flat) and flat >= 0, f"loss.flat_spread={flat!r}: must be finite and >= 0 (0 = off)")
+    need(not flat or m.prior_fill == "linear",
+         f"loss.flat_spread={flat} pulls the depth to the linear prior: it needs model.prior_fill='linear'")
     need(config.loss.residual_from_depth in RESIDUAL_FROM_DEPTH,
          f"loss.residual_from_depth={config.loss.residual_from_depth!r}: expected one of {RESIDUAL_FROM_DEPTH}")
     need(config.loss.residual_target in RESIDUAL_TARGETS,

@@ -49,7 +49,7 @@ from prjax import losses
 from prjax import portable
 from prjax import pr
 from prjax import prior as prior_lib
-from prjax.baselines import linear_fill, triangle_spread
+from prjax.baselines import flat_weight, linear_fill
 from prjax.data.io import resize_points, working_size
 from prjax.errors import ConfigError
 from prjax.layers import ConvBNReLU, DeconvBNReLU, ResNet18Encoder, check_conv_impl, conv_init
@@ -479,7 +479,7 @@ def multiscale_depth(depth, extra, sparse, flat: float, linear=None) -> np.ndarr
     for i, s in enumerate(sp):
         if (s > 0).any():
             lin = linear_fill(s) if linear is None else np.asarray(linear[i], np.float32)
-            w = np.minimum(1.0, triangle_spread(s) / flat)
+            w = flat_weight(s, flat)
             mean[i] = lin + w * (mean[i] - lin)
     return mean
 

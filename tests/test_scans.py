@@ -267,3 +267,48 @@ def test_train_on_scans_alone_end_to_end(tmp_path, capsys):
     assert got["num_images"] == 4
     for k in ("rmse", "mae"):
         assert got["methods"]["prnet"]["aggregate"][k] == pytest.approx(val[k], rel=1e-4)
+
+
+def test_flat_spread_pulls_the_training_depth_to_the_prior_on_flat_triangles(tmp_path, monkeypatch):
+    """loss.flat_spread (RESEARCH.md O38): the training samples carry flat_weight = min(1, spread / s) of their
+    input points (validation's do not), and the loss sees prior + w (depth - prior): at w = 0 the depth's
+    gradient is 0 and the loss is the prior's error, at w = 1/2 half the gradient."""
+    from types import SimpleNamespace
+
+    from prjax import model as model_lib
+    from prjax.train.setup import _make_data
+
+    sp = np.zeros((20, 20), np.float32)                          # one triangle, corners 1, 1, 1.1 m: spread 0.1
+    sp[2, 2], sp[2, 17], sp[17, 2] = 1.0, 1.0, 1.1
+    w = bl.flat_weight(sp, 0.2)[..., 0]
+    assert w[5, 5] == pytest.approx(0.5, rel=1e-5) and w[16, 16] == 1.0 and (bl.flat_weight(sp, 0.0) == 1).all()
+
+    cfg = small_config(**{"model.prior": "pyramid", "model.prior_fill": "linear", "loss.flat_spread": 0.2})
+    cfg.data.update_from_flattened_dict(_data(_scans(tmp_path)).data.to_dict())
+    validate_config(cfg)
+    train_ds, val_ds, train_iter, _, _ = _make_data(cfg, 0, 1)
+    batch = next(iter(train_iter))
+    train_iter.close()
+    s = train_ds.get(1, 2)
+    np.testing.assert_array_equal(s["flat_weight"], bl.flat_weight(s["sparse"], 0.2).reshape(s["sparse"].shape))
+    assert 0 < s["flat_weight"].mean() < 1 and "flat_weight" in batch and "flat_weight" not in val_ds.get(0)
+    for fields, match in (({"loss.flat_spread": -1.0}, r"loss\.flat_spread=-1\.0: must be finite and >= 0"),
+                          ({"model.prior_fill": "pushpull"}, r"it needs model\.prior_fill='linear'")):
+        bad = cfg.copy_and_resolve_references()
+        bad.update_from_flattened_dict(fields)
+        with pytest.raises(ConfigError, match=match):
+            validate_config(bad)
+
+    # the step's loss on a stand-in network whose depth is its one parameter (the regression net's L1 loss)
+    monkeypatch.setattr(model_lib, "forward", lambda model, mc, v, *a, **k: ({"depth": v["params"]["d"]}, {}))
+    mc = small_config(**{"model.name": "regression"}).model
+    gt = np.array([3.0, 3.0, 3.0, 0.0], np.float32).reshape(1, 1, 4, 1)
+    b = {"rgb": np.zeros((1, 1, 4, 3), np.float32), "sparse": np.zeros((1, 1, 4, 1), np.float32), "gt": gt,
+         "prior": np.full((1, 1, 4, 1), 2.0, np.float32),
+         "flat_weight": np.array([0.0, 0.5, 1.0, 1.0], np.float32).reshape(1, 1, 4, 1)}
+    state = SimpleNamespace(params={"d": jnp.full((1, 1, 4, 1), 5.0)}, batch_stats={}, apply_fn=None)
+    loss, _, _, grads = train_lib.loss_and_grads(state, b, model_config=mc, loss_config=cfg.loss)
+    assert float(loss) == pytest.approx((1.0 + 0.5 + 2.0) / 3, rel=1e-6)      # |2-3|, |3.5-3|, |5-3| over 3 targets
+    np.testing.assert_allclose(np.ravel(grads["d"]), [0.0, 0.5 / 3, 1 / 3, 0.0], rtol=1e-6)
+    del b["flat_weight"]                                        # loss.flat_spread = 0: the depth itself
+    assert float(train_lib.loss_and_grads(state, b, model_config=mc, loss_config=cfg.loss)[0]) == pytest.approx(2.0)

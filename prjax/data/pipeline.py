@@ -45,7 +45,7 @@ from collections import deque
 
 import numpy as np
 
-from prjax.baselines import linear_fill
+from prjax.baselines import flat_weight, linear_fill
 from prjax.data import BATCH_KEYS, OPTIONAL_KEYS
 from prjax.data.folder import FolderDataset, check_one_size
 from prjax.data.kitti import KITTIDataset
@@ -300,10 +300,13 @@ class LinearPrior:
     """A dataset whose samples also carry ``prior``: the Delaunay linear interpolation of their sparse points
     (:func:`prjax.baselines.linear_fill`; zeros without points), what ``model.prior_fill="linear"`` feeds the
     prior branch. Computed here on the host, in the data threads, as :func:`prjax.model.inference_fn` does
-    at inference, so training sees what inference sees."""
+    at inference, so training sees what inference sees. ``flat_spread`` > 0 (``loss.flat_spread``): they also
+    carry ``flat_weight``, :func:`prjax.baselines.flat_weight` of their points (ones without points), the
+    pull to the prior on flat triangles that the training loss applies to the depth."""
 
-    def __init__(self, dataset):
+    def __init__(self, dataset, flat_spread: float = 0.0):
         self.dataset = dataset
+        self.flat_spread = float(flat_spread)
 
     def __len__(self) -> int:
         return len(self.dataset)
@@ -311,7 +314,11 @@ class LinearPrior:
     def get(self, index: int, epoch: int = 0) -> dict:
         s = dict(self.dataset.get(index, epoch))
         sp = s["sparse"]
-        s["prior"] = linear_fill(sp).reshape(sp.shape).astype(np.float32) if (sp > 0).any() else np.zeros_like(sp)
+        has = bool((sp > 0).any())
+        s["prior"] = linear_fill(sp).reshape(sp.shape).astype(np.float32) if has else np.zeros_like(sp)
+        if self.flat_spread:
+            s["flat_weight"] = (flat_weight(sp, self.flat_spread).reshape(sp.shape) if has
+                                else np.ones_like(sp, np.float32))
         return s
 
 

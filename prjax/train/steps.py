@@ -116,6 +116,8 @@ def loss_and_grads(state: TrainState, batch, *, model_config, loss_config):
         outputs, new_vars = model_lib.forward(
             _Applied(state.apply_fn), model_config, {"params": params, "batch_stats": state.batch_stats},
             batch["rgb"], batch["sparse"], train=True, mutable=["batch_stats"], prior_dense=batch.get("prior"))
+        if "flat_weight" in batch:     # loss.flat_spread: the final depth as the read-out pulls it to the prior
+            outputs = dict(outputs, depth=batch["prior"] + batch["flat_weight"] * (outputs["depth"] - batch["prior"]))
         loss, terms = model_lib.compute_loss(outputs, batch["gt"], outputs.get("planes"), loss_config, model_config)
         return loss, (terms, new_vars.get("batch_stats", {}))
 

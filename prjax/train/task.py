@@ -12,6 +12,7 @@ from flax import jax_utils
 from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 
 from prjax import model as model_lib
+from prjax.data import OPTIONAL_KEYS
 from prjax.train.steps import (TrainState, create_train_state, eval_step, make_init, make_optimizer, make_schedule,
                                train_step)
 
@@ -86,7 +87,7 @@ class Task:
     # -- batch placement ---------------------------------------------------
     def place_batch(self, batch: dict):
         """Host batch (this process's rows) -> device arrays for the step."""
-        arrays = {k: np.asarray(batch[k], np.float32) for k in ("rgb", "sparse", "gt", "prior") if k in batch}
+        arrays = {k: np.asarray(batch[k], np.float32) for k in ("rgb", "sparse", "gt") + OPTIONAL_KEYS if k in batch}
         if self.parallel == "pmap":
             n = self.num_local
             return {k: v.reshape((n, v.shape[0] // n) + v.shape[1:]) for k, v in arrays.items()}
