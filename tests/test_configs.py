@@ -32,6 +32,27 @@ def test_the_outdoor_recipe_configs_validate_and_agree():
     assert stage2.data.holdout_fraction == 0.2 and stage2.init_from == "pretrained/outdoor"
 
 
+def test_the_outdoor_recipe_ships_the_shipped_read_out(tmp_path, capsys):
+    """pretrained/recipe_outdoor.sh's ship command, run on pretrained/outdoor's weights without their inference
+    settings (as a training run saves them), writes pretrained/outdoor's model settings, its read-out included."""
+    import json
+    import shlex
+
+    from prjax.tools import ship
+
+    shipped, run = REPO / "pretrained" / "outdoor", tmp_path / "run"
+    assert call_main(ship.main, ["--checkpoint", str(shipped), "--which", "latest", "--out", str(run),
+                                 "--config.model.inference_scales=()", "--config.model.inference_flat_spread=0"],
+                     capsys)[0] == 0
+    words = shlex.split((REPO / "pretrained" / "recipe_outdoor.sh").read_text().replace("\\\n", " "), comments=True)
+    argv = words[words.index("prjax.tools.ship") + 1:]
+    argv[argv.index("--checkpoint") + 1] = str(run)
+    argv[argv.index("--out") + 1] = str(tmp_path / "out")
+    assert call_main(ship.main, argv, capsys)[0] == 0
+    got, want = (json.loads((d / "config.json").read_text())["model"] for d in (tmp_path / "out", shipped))
+    assert got == want and want["inference_scales"] and want["inference_flat_spread"] > 0
+
+
 @pytest.mark.parametrize("name", CONFIGS)
 def test_config_loads_locked_with_the_full_schema(name, tmp_path):
     c = load_config_file(name)
