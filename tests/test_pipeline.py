@@ -255,6 +255,20 @@ def test_mixed_epochs_add_a_share_of_real_frames(tmp_path):
     it2.close()
 
 
+def test_a_mixed_share_smaller_than_the_folder_trains_on_all_of_its_frames():
+    """Fewer extra samples per epoch than extra frames: the epochs go on through the folder where the last one
+    stopped, each frame with a new draw on each visit, not the first n_extra frames forever."""
+    from prjax.data.pipeline import Mixed
+
+    m = Mixed(Toy(6), Toy(7), 0.4)                     # 6 primary + 4 extra per epoch, 7 extra frames
+    assert (len(m), m.n_extra) == (10, 4)
+    seen = [(m.get(6 + j, e)["name"], int(m.get(6 + j, e)["sparse"].max())) for e in range(4) for j in range(4)]
+    names = [n for n, _ in seen]
+    assert names[:7] == [f"t/{i}" for i in range(7)] and names[7:14] == names[:7]     # one cycle after another
+    assert [d for _, d in seen[:7]] == [0] * 7 and [d for _, d in seen[7:14]] == [1] * 7  # each cycle drawn anew
+    assert m.get(6 + 2, 1)["name"] == "t/6"            # epoch 1 starts at frame 4: 1 * 4 + 2 = 6
+
+
 def test_mixed_training_config_reads_the_real_folder(tmp_path):
     from test_folder import _recording
 

@@ -257,8 +257,11 @@ class Mixed:
     """Training samples from two datasets in one epoch (``data.mix_*``: synthetic scenes plus a user's real
     frames): ``len(primary)`` samples of ``primary`` followed by enough of ``extra`` to make them a share
     ``fraction`` of the epoch; ``extra`` is cycled, and its k-th pass in epoch e is drawn as its epoch
-    ``e * passes + k`` (new sparse draws and augmentation each pass). Deterministic in (index, epoch), so the
-    iterator's shuffle, resume and sharding work unchanged. Samples must have one size (a batch mixes both)."""
+    ``e * passes + k`` (new sparse draws and augmentation each pass). A share smaller than ``extra`` (fewer
+    extra samples per epoch than it has frames) goes on where the last epoch stopped: the j-th extra sample of
+    epoch e is the ``e * n_extra + j``-th of one endless cycle of ``extra``, so every frame is trained on, not
+    only the first ``n_extra``. Deterministic in (index, epoch), so the iterator's shuffle, resume and sharding
+    work unchanged. Samples must have one size (a batch mixes both)."""
 
     def __init__(self, primary, extra, fraction: float):
         if not 0.0 < float(fraction) < 1.0:
@@ -276,7 +279,11 @@ class Mixed:
             raise IndexError(f"index {index} out of range for {len(self)} mixed samples")
         if index < self.n_primary:
             return self.primary.get(index, epoch)
-        k, i = divmod(index - self.n_primary, len(self.extra))
+        j = index - self.n_primary
+        if self.n_extra < len(self.extra):          # a part of extra per epoch: the cycle goes on across epochs
+            k, i = divmod(epoch * self.n_extra + j, len(self.extra))
+            return self.extra.get(i, k)
+        k, i = divmod(j, len(self.extra))
         return self.extra.get(i, epoch * self.passes + k)
 
 
