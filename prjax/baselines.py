@@ -45,6 +45,7 @@ __all__ = [
     "linear_fill",
     "mean_fill",
     "nearest_fill",
+    "spread_feature",
     "triangle_spread",
 ]
 
@@ -328,6 +329,19 @@ def flat_weight(sparse, flat: float) -> np.ndarray:
     if not flat:
         return np.ones(np.shape(sparse)[:2] + (1,), np.float32)
     return np.minimum(1.0, triangle_spread(sparse) / np.float32(flat)).astype(np.float32)
+
+
+SPREAD_FEATURE_SCALE = 0.2    # the spread at which model.gate_spread's input is 1/2 (O36's pull: 0.2)
+
+
+def spread_feature(sparse) -> np.ndarray:
+    """``model.gate_spread``'s input: ``spread / (spread + 0.2)`` per pixel (:func:`triangle_spread`), in [0, 1]:
+    0 on a flat triangle, 1/2 at a spread of 0.2 (:data:`SPREAD_FEATURE_SCALE`), 1 outside the points' hull.
+    (H, W, 1) float32."""
+    s = triangle_spread(sparse)
+    inside = np.isfinite(s)
+    s = np.where(inside, s, 0.0)
+    return np.where(inside, s / (s + np.float32(SPREAD_FEATURE_SCALE)), 1.0).astype(np.float32)
 
 
 def mean_fill(sparse) -> np.ndarray:

@@ -98,6 +98,8 @@ def base_config() -> ml_collections.ConfigDict:
                                       # sparse points as a fourth input (prjax/prior.py, pretrained/RESEARCH.md)
     c.model.prior_skip = False        # with a prior: the heads start from it and learn corrections (prjax/model.py)
     c.model.prior_gate = False        # with a prior: depth = prior + g (PR read-out - prior), a learned per-pixel g
+    c.model.gate_spread = False       # with prior_gate and the linear prior: the gate also sees how flat each
+                                      # pixel's Delaunay triangle is (prjax.baselines.spread_feature), zero-init
     c.model.prior_fill = "pushpull"   # what feeds the prior branch: "pushpull" (in the graph) | "linear" (the
                                       # Delaunay interpolation, on the host: in the data pipeline when training)
     # an inference-time setting (it does not change the parameters; prjax.model.inference_fn):
@@ -388,6 +390,9 @@ def _check_model(config, need) -> None:
     need(m.prior == "none" or m.name == "prnet", f"model.prior={m.prior!r} needs model.name='prnet'")
     need(not m.prior_skip or m.prior != "none", "model.prior_skip=True needs a model.prior")
     need(not m.prior_gate or m.prior != "none", "model.prior_gate=True needs a model.prior")
+    need(not m.get("gate_spread") or (m.prior_gate and m.prior_fill == "linear"),
+         "model.gate_spread=True feeds the gate the flatness of the linear prior's triangles: it needs "
+         "model.prior_gate=True and model.prior_fill='linear'")
     need(m.prior_fill in PRIOR_FILLS, f"model.prior_fill={m.prior_fill!r}: expected one of "
          f"{PRIOR_FILLS}")
     need(m.prior_fill == "pushpull" or m.prior == "pyramid",

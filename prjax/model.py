@@ -49,7 +49,7 @@ from prjax import losses
 from prjax import portable
 from prjax import pr
 from prjax import prior as prior_lib
-from prjax.baselines import flat_weight, linear_fill
+from prjax.baselines import flat_weight, linear_fill, spread_feature
 from prjax.data.io import resize_points, working_size
 from prjax.errors import ConfigError
 from prjax.layers import ConvBNReLU, DeconvBNReLU, ResNet18Encoder, check_conv_impl, conv_init
@@ -170,9 +170,12 @@ class PRNet(nn.Module):
                                         # residual tanh(x + atanh(2 r_prior)) / 2, zero-initialised heads
     prior_gate: bool = False            # depth = prior + g (PR read-out - prior), g = sigmoid(head_g) per pixel,
                                         # head_g zero-initialised (g = 1/2): where to trust the read-out
+    gate_spread: bool = False           # the gate also sees prior_spread (B, H, W, 1), the flatness of each pixel's
+                                        # Delaunay triangle (prjax.baselines.spread_feature): a zero-initialised
+                                        # head on [decoder R's features, an embedding of it] adds to head_g's logit
 
     @nn.compact
-    def __call__(self, rgb, sparse, planes, train: bool, prior_dense=None):
+    def __call__(self, rgb, sparse, planes, train: bool, prior_dense=None, prior_spread=None):
         _check_inputs(rgb, sparse, planes, self.num_planes)
         b, h, w, _ = rgb.shape
         planes = planes.astype(jnp.float32)
@@ -212,7 +215,16 @@ class PRNet(nn.Module):
         d = depth_lib.predict_depth(refined, r_pred, planes)
         out = dict(d, logits=logits, refined_logits=refined, residual=r_pred)
         if self.prior == "pyramid" and self.prior_gate:    # prjax's option: a per-pixel blend with the prior
-            gate = nn.sigmoid(_conv(1, self.dtype, "head_g", zero_init=True)(feat_r).astype(jnp.float32)[:, :h, :w])
+            logit = _conv(1, self.dtype, "head_g", zero_init=True)(feat_r).astype(jnp.float32)
+            if self.gate_spread:
+                if prior_spread is None:
+                    raise ValueError("model.gate_spread: the network needs prior_spread, the flatness of the "
+                                     "points' triangles (prjax.model.prior_spread_for)")
+                t = _pad(prior_spread.astype(jnp.float32), _pad_amount(h), _pad_amount(w), "constant")
+                emb = nn.relu(_conv(8, self.dtype, "gate_spread_in", kernel=1)(t))
+                logit = logit + _conv(1, self.dtype, "head_gs", zero_init=True)(
+                    jnp.concatenate([feat_r, emb.astype(feat_r.dtype)], axis=-1)).astype(jnp.float32)
+            gate = nn.sigmoid(logit[:, :h, :w])
             out.update(pr_depth=d["depth"], gate=gate, depth=prior_depth + gate * (d["depth"] - prior_depth))
         return out
 
@@ -259,7 +271,8 @@ def _prnet(model_config, dtype, conv_impl) -> nn.Module:
                  gf_radius=int(model_config.gf_radius), gf_eps=float(model_config.gf_eps), dtype=dtype,
                  conv_impl=conv_impl, prior=str(model_config.get("prior", "none")),
                  prior_skip=bool(model_config.get("prior_skip", False)),
-                 prior_gate=bool(model_config.get("prior_gate", False)))
+                 prior_gate=bool(model_config.get("prior_gate", False)),
+                 gate_spread=bool(model_config.get("gate_spread", False)))
 
 
 def _prnet_loss(outputs, gt, planes, loss_config, model_config):
@@ -322,17 +335,22 @@ def planes_for(sparse, model_config):
                           float(model_config.min_depth), float(model_config.max_depth))
 
 
-def forward(model, model_config, variables, rgb, sparse, *, train: bool = False, mutable=False, prior_dense=None):
+def forward(model, model_config, variables, rgb, sparse, *, train: bool = False, mutable=False, prior_dense=None,
+            prior_spread=None):
     """The one forward pass of prjax (training, validation, evaluation, prediction, export).
 
     The planes are computed inside from the sparse input (:func:`planes_for`); the outputs are the
     model's (``OUTPUT_KEYS`` for PR-Net, ``depth`` for the regression baseline) plus ``planes``.
     ``train=True`` normalises with batch statistics; with ``mutable=["batch_stats"]`` the result is
     ``(outputs, updated variables)`` as from ``Module.apply``. ``prior_dense`` (B, H, W, 1): a dense
-    interpolation of the points computed outside (:func:`prior_dense_for`) for the prior branch.
+    interpolation of the points computed outside (:func:`prior_dense_for`) for the prior branch;
+    ``prior_spread`` (B, H, W, 1): the flatness of their triangles for ``model.gate_spread``
+    (:func:`prior_spread_for`).
     """
     planes = planes_for(sparse, model_config) if model_config.name == "prnet" else None
     extra = {} if prior_dense is None else {"prior_dense": prior_dense}
+    if prior_spread is not None:
+        extra["prior_spread"] = prior_spread
     res = model.apply(variables, rgb, sparse, planes, train=train, mutable=mutable, **extra)
     outputs, new_vars = res if mutable else (res, None)
     outputs = dict(outputs)
@@ -353,6 +371,13 @@ def prior_dense_for(sparse) -> np.ndarray:
     without points (a padded batch row)."""
     sp = np.asarray(sparse, np.float32)
     return np.stack([linear_fill(s) if (s > 0).any() else np.zeros_like(s) for s in sp]).astype(np.float32)
+
+
+def prior_spread_for(sparse) -> np.ndarray:
+    """``model.gate_spread``'s input: :func:`prjax.baselines.spread_feature` of each sample's points (on the
+    host), (B, H, W, 1) float32; ones for a sample without points (a padded batch row)."""
+    sp = np.asarray(sparse, np.float32)
+    return np.stack([spread_feature(s) if (s > 0).any() else np.ones_like(s) for s in sp]).astype(np.float32)
 
 
 def resize_inputs(rgb, sparse, size):
@@ -397,8 +422,8 @@ def _inference_fn(model_config: ml_collections.FrozenConfigDict, keys: tuple) ->
     model = build_model(model_config)
 
     @functools.partial(jax.jit, static_argnames="keep")
-    def infer(variables, rgb, sparse, prior_dense=None, keep=True):
-        out = forward(model, model_config, variables, rgb, sparse, prior_dense=prior_dense)
+    def infer(variables, rgb, sparse, prior_dense=None, prior_spread=None, keep=True):
+        out = forward(model, model_config, variables, rgb, sparse, prior_dense=prior_dense, prior_spread=prior_spread)
         if keep:
             return inference_outputs(out, sparse, keys)
         return {k: out[k] for k in keys + ("planes",) if k in out}
@@ -408,6 +433,10 @@ def _inference_fn(model_config: ml_collections.FrozenConfigDict, keys: tuple) ->
     scales, flat = multiscale_settings(model_config)
     if not linear and not max_side and not scales and not flat:
         return infer
+    gate_spread = bool(model_config.get("gate_spread", False))
+
+    def spread_for(sparse):
+        return prior_spread_for(sparse) if gate_spread else None
 
     def at_size(variables, rgb, sparse, size, keep, prior=None):
         """The network at working ``size`` (its prior there: ``prior``, if given, at the frame's size), the outputs
@@ -415,10 +444,10 @@ def _inference_fn(model_config: ml_collections.FrozenConfigDict, keys: tuple) ->
         if size == tuple(np.shape(rgb)[1:3]):
             if linear and prior is None:
                 prior = prior_dense_for(sparse)
-            return infer(variables, rgb, sparse, prior if linear else None, keep=keep)
+            return infer(variables, rgb, sparse, prior if linear else None, spread_for(sparse), keep=keep)
         small_rgb, small_sparse = resize_inputs(rgb, sparse, size)
         return resize_outputs(infer(variables, small_rgb, small_sparse, prior_dense_for(small_sparse) if linear
-                                    else None, keep=False), np.shape(rgb)[1:3])
+                                    else None, spread_for(small_sparse), keep=False), np.shape(rgb)[1:3])
 
     def infer_host(variables, rgb, sparse):
         h, w = np.shape(rgb)[1:3]

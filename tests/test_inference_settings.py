@@ -241,3 +241,60 @@ def test_bad_multiscale_settings_are_one_line(net, fields, message):
     mc = net[0]
     with pytest.raises(ConfigError, match=message):
         model_lib.inference_fn(_with(mc, **fields))
+
+
+def test_spread_feature_by_hand():
+    """model.gate_spread's input: spread / (spread + 0.2); one triangle of corners 2, 2, 3 m (spread 0.5):
+    0.5 / 0.7 inside, 1 outside the hull; a flat triangle: 0; no point in a batch row: ones."""
+    from prjax.baselines import spread_feature
+
+    d = np.zeros((10, 10), np.float32)
+    d[0, 0], d[0, 9], d[9, 0] = 2.0, 2.0, 3.0
+    t = spread_feature(d)[..., 0]
+    assert t.shape == (10, 10) and t.dtype == np.float32
+    assert t[1, 1] == pytest.approx(0.5 / 0.7) and t[9, 9] == 1.0
+    d[9, 0] = 2.0
+    assert spread_feature(d)[1, 1, 0] == 0.0
+    rows = model_lib.prior_spread_for(np.stack([d[..., None], np.zeros((10, 10, 1), np.float32)]))
+    assert rows.shape == (2, 10, 10, 1) and rows[0, 1, 1, 0] == 0.0 and (rows[1] == 1).all()
+
+
+def test_gate_spread_starts_as_the_gated_network_and_its_head_moves_the_gate(net):
+    """model.gate_spread (a part config.init_from may add): the gated network's variables merged into a fresh
+    one with the spread head give the gated network's outputs (head_gs starts at zero); head_gs's bias b moves
+    the gate to sigmoid(b) where head_g is 0; inference_fn feeds it the spread at every size of the read-out;
+    without the spread the network refuses to run, and a config without prior_gate or the linear prior is refused."""
+    from prjax import checkpoint as ckpt_lib
+
+    mc, model, variables, rgb, sparse, (gated, fresh_gated) = net
+    mc_g = _with(mc, prior_gate=True, prior_fill="linear")
+    mc_s = _with(mc_g, gate_spread=True)
+    spread_net = model_lib.build_model(mc_s)
+    planes = model_lib.planes_for(sparse, mc)
+    lin, t = model_lib.prior_dense_for(sparse), model_lib.prior_spread_for(sparse)
+    fresh = jax.device_get(jax.jit(lambda key: spread_net.init(key, rgb, sparse, planes, train=False, prior_dense=lin,
+                                                               prior_spread=t))(jax.random.PRNGKey(1)))
+    g_vars = ckpt_lib.merge_variables(fresh_gated, jax.device_get(variables))
+    merged = ckpt_lib.merge_variables(fresh, g_vars)
+    assert np.all(np.asarray(merged["params"]["head_gs"]["kernel"]) == 0)
+    apply_s = jax.jit(lambda v, t: spread_net.apply(v, rgb, sparse, planes, train=False, prior_dense=lin, prior_spread=t))
+    got = apply_s(merged, t)
+    ref = jax.jit(lambda v: gated.apply(v, rgb, sparse, planes, train=False, prior_dense=lin))(g_vars)
+    np.testing.assert_allclose(got["depth"], ref["depth"], rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(got["gate"], 0.5)
+    moved = jax.tree.map(lambda x: x, merged)
+    moved["params"]["head_gs"]["bias"] = np.full_like(merged["params"]["head_gs"]["bias"], 1.0)
+    np.testing.assert_allclose(apply_s(moved, t)["gate"], 1 / (1 + np.exp(-1.0)), rtol=1e-5)
+    moved["params"]["head_gs"]["bias"] = merged["params"]["head_gs"]["bias"]
+    moved["params"]["head_gs"]["kernel"] = np.full_like(merged["params"]["head_gs"]["kernel"], 0.01)
+    a, b = np.asarray(apply_s(moved, t)["gate"]), np.asarray(apply_s(moved, np.zeros_like(t))["gate"])
+    assert np.abs(a - b).max() > 1e-4                                  # the spread reaches the gate
+    one = model_lib.inference_fn(mc_s)(merged, rgb, sparse)
+    np.testing.assert_allclose(one["depth"], ref["depth"], rtol=1e-5, atol=1e-5)
+    with pytest.raises(ValueError, match="model.gate_spread: the network needs prior_spread"):
+        spread_net.apply(merged, rgb, sparse, planes, train=False, prior_dense=lin)
+    for fields in (dict(prior_gate=False), dict(prior_fill="pushpull")):
+        cfg = config_with("pretrain_indoor", {"data.height": H, "data.width": W})
+        cfg.model = _with(mc_s, **fields)
+        with pytest.raises(ConfigError, match="model.gate_spread=True feeds the gate"):
+            validate_config(cfg)

@@ -312,3 +312,21 @@ def test_flat_spread_pulls_the_training_depth_to_the_prior_on_flat_triangles(tmp
     np.testing.assert_allclose(np.ravel(grads["d"]), [0.0, 0.5 / 3, 1 / 3, 0.0], rtol=1e-6)
     del b["flat_weight"]                                        # loss.flat_spread = 0: the depth itself
     assert float(train_lib.loss_and_grads(state, b, model_config=mc, loss_config=cfg.loss)[0]) == pytest.approx(2.0)
+
+
+def test_gate_spread_samples_carry_the_spread_of_their_input_points(tmp_path):
+    """model.gate_spread: training and validation samples carry spread = spread_feature of their input points
+    (after the hold-out), what inference computes for the gate (prjax.model.prior_spread_for)."""
+    from prjax.train.setup import _make_data
+
+    cfg = small_config(**{"model.prior": "pyramid", "model.prior_fill": "linear", "model.prior_gate": True,
+                          "model.gate_spread": True})
+    cfg.data.update_from_flattened_dict(_data(_scans(tmp_path)).data.to_dict())
+    validate_config(cfg)
+    train_ds, val_ds, train_iter, _, _ = _make_data(cfg, 0, 1)
+    batch = next(iter(train_iter))
+    train_iter.close()
+    for s in (train_ds.get(1, 2), val_ds.get(0)):
+        np.testing.assert_array_equal(s["spread"], bl.spread_feature(s["sparse"]).reshape(s["sparse"].shape))
+        assert 0 < s["spread"].mean() < 1
+    assert batch["spread"].shape == batch["sparse"].shape and "flat_weight" not in batch

@@ -11,7 +11,7 @@ from prjax.errors import IncompatibleCheckpointError
 COMPATIBLE_MODEL_FIELDS = ("dtype", "prior_fill", "inference_max_side", "inference_scales", "inference_flat_spread")
 # Model fields that add a part to a network: config.init_from may start a network with it from one without
 # it (the new part's parameters start from their initialisation; checkpoint.load_init_variables).
-ADDED_MODEL_FIELDS = ("prior_gate",)
+ADDED_MODEL_FIELDS = ("prior_gate", "gate_spread")
 # Fields a resumed run may not change: the saved data-iterator position counts batches of this
 # size in the order this seed draws (other changes are allowed and recorded with their step).
 RESUME_FIXED_FIELDS = ("batch_size", "seed")

@@ -38,5 +38,6 @@ raises :class:`prjax.errors.DataError` (a ``ValueError``) naming the file.
 BATCH_KEYS = ("rgb", "sparse", "gt", "K")
 # Stacked when the samples carry them: ``prior`` (H, W, 1), the host's linear interpolation of the
 # points that ``model.prior_fill="linear"`` feeds the prior branch (:class:`pipeline.LinearPrior`), and
-# ``flat_weight`` (H, W, 1), the pull of the training depth to it on flat triangles (``loss.flat_spread``).
-OPTIONAL_KEYS = ("prior", "flat_weight")
+# ``flat_weight`` (H, W, 1), the pull of the training depth to it on flat triangles (``loss.flat_spread``);
+# ``spread`` (H, W, 1), the flatness of the points' triangles, the gate's input (``model.gate_spread``).
+OPTIONAL_KEYS = ("prior", "flat_weight", "spread")

@@ -45,7 +45,7 @@ from collections import deque
 
 import numpy as np
 
-from prjax.baselines import flat_weight, linear_fill
+from prjax.baselines import flat_weight, linear_fill, spread_feature
 from prjax.data import BATCH_KEYS, OPTIONAL_KEYS
 from prjax.data.folder import FolderDataset, check_one_size
 from prjax.data.kitti import KITTIDataset
@@ -309,11 +309,14 @@ class LinearPrior:
     prior branch. Computed here on the host, in the data threads, as :func:`prjax.model.inference_fn` does
     at inference, so training sees what inference sees. ``flat_spread`` > 0 (``loss.flat_spread``): they also
     carry ``flat_weight``, :func:`prjax.baselines.flat_weight` of their points (ones without points), the
-    pull to the prior on flat triangles that the training loss applies to the depth."""
+    pull to the prior on flat triangles that the training loss applies to the depth. ``spread``
+    (``model.gate_spread``): they also carry ``spread``, :func:`prjax.baselines.spread_feature` of their points
+    (ones without points), the gate's input."""
 
-    def __init__(self, dataset, flat_spread: float = 0.0):
+    def __init__(self, dataset, flat_spread: float = 0.0, spread: bool = False):
         self.dataset = dataset
         self.flat_spread = float(flat_spread)
+        self.spread = bool(spread)
 
     def __len__(self) -> int:
         return len(self.dataset)
@@ -326,6 +329,8 @@ class LinearPrior:
         if self.flat_spread:
             s["flat_weight"] = (flat_weight(sp, self.flat_spread).reshape(sp.shape) if has
                                 else np.ones_like(sp, np.float32))
+        if self.spread:
+            s["spread"] = spread_feature(sp).reshape(sp.shape) if has else np.ones_like(sp, np.float32)
         return s
 
 

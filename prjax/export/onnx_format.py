@@ -35,6 +35,9 @@ def onnx_spec(model_config, height: int, width: int) -> dict:
                          f"{mc.get('inference_flat_spread')} run the network at several sizes on the host and are not in "
                          "an ONNX graph: export the single-size network with --config.model.inference_scales='()' "
                          "--config.model.inference_flat_spread=0")
+    if mc.get("gate_spread"):
+        raise UsageError("model.gate_spread feeds the gate the flatness of the points' Delaunay triangles, an input "
+                         "the ONNX export does not provide: export a network without it")
     max_side = int(mc.get("inference_max_side", 0) or 0)
     gh, gw = working_size(height, width, max_side)
     prior = (mc.name == "prnet" and mc.get("prior", "none") == "pyramid"

@@ -29,7 +29,8 @@ def _make_data(config, shard_index: int, shard_count: int):
     # the host's linear prior, as at inference, from the input points (after any hold-out: wrapped outside it)
     if config.model.get("prior_fill", "pushpull") == "linear":
         flat = config.loss.get("flat_spread", 0.0)      # the training loss's pull to the prior (not validation's)
-        train_ds, val_ds = pipeline.LinearPrior(train_ds, flat), pipeline.LinearPrior(val_ds)
+        spread = bool(config.model.get("gate_spread", False))     # the gate's input (model.gate_spread)
+        train_ds, val_ds = pipeline.LinearPrior(train_ds, flat, spread), pipeline.LinearPrior(val_ds, spread=spread)
     common = dict(prefetch=config.data.prefetch, num_workers=config.data.num_workers,
                   shard_index=shard_index, shard_count=shard_count)
     train_iter = pipeline.BatchIterator(train_ds, local_batch, seed=config.seed, shuffle=True,

@@ -115,7 +115,8 @@ def loss_and_grads(state: TrainState, batch, *, model_config, loss_config):
     def loss_fn(params):
         outputs, new_vars = model_lib.forward(
             _Applied(state.apply_fn), model_config, {"params": params, "batch_stats": state.batch_stats},
-            batch["rgb"], batch["sparse"], train=True, mutable=["batch_stats"], prior_dense=batch.get("prior"))
+            batch["rgb"], batch["sparse"], train=True, mutable=["batch_stats"], prior_dense=batch.get("prior"),
+            prior_spread=batch.get("spread"))
         if "flat_weight" in batch:     # loss.flat_spread: the final depth as the read-out pulls it to the prior
             outputs = dict(outputs, depth=batch["prior"] + batch["flat_weight"] * (outputs["depth"] - batch["prior"]))
         loss, terms = model_lib.compute_loss(outputs, batch["gt"], outputs.get("planes"), loss_config, model_config)
@@ -172,7 +173,8 @@ def eval_step(state: TrainState, batch, *, model_config, max_depth=None):
     TRACE_COUNTS["eval_step"] += 1
     outputs = model_lib.forward(_Applied(state.apply_fn), model_config,
                                 {"params": state.params, "batch_stats": state.batch_stats},
-                                batch["rgb"], batch["sparse"], prior_dense=batch.get("prior"))
+                                batch["rgb"], batch["sparse"], prior_dense=batch.get("prior"),
+                                prior_spread=batch.get("spread"))
     gt, sparse = batch["gt"], batch["sparse"]
     depth = outputs["depth"].astype(jnp.float32)
     preds = {}
