@@ -373,6 +373,12 @@ def prior_dense_for(sparse) -> np.ndarray:
     return np.stack([linear_fill(s) if (s > 0).any() else np.zeros_like(s) for s in sp]).astype(np.float32)
 
 
+def init_extras(model_config, sparse) -> dict:
+    """The inputs besides (rgb, sparse, planes) that initialising the network of ``model_config`` on the dummy
+    ``sparse`` needs: ``prior_spread`` (zeros) with ``model.gate_spread``, nothing otherwise."""
+    return {"prior_spread": jnp.zeros_like(sparse)} if model_config.get("gate_spread", False) else {}
+
+
 def prior_spread_for(sparse) -> np.ndarray:
     """``model.gate_spread``'s input: :func:`prjax.baselines.spread_feature` of each sample's points (on the
     host), (B, H, W, 1) float32; ones for a sample without points (a padded batch row)."""

@@ -330,3 +330,7 @@ def test_gate_spread_samples_carry_the_spread_of_their_input_points(tmp_path):
         np.testing.assert_array_equal(s["spread"], bl.spread_feature(s["sparse"]).reshape(s["sparse"].shape))
         assert 0 < s["spread"].mean() < 1
     assert batch["spread"].shape == batch["sparse"].shape and "flat_weight" not in batch
+    from prjax.data.pipeline import pad_batch      # validation pads the batch it feeds the eval step
+    padded, n = pad_batch(batch, len(batch["rgb"]) + 2, batch["rgb"].shape[1:3])
+    assert n == len(batch["rgb"]) and padded["spread"].shape[0] == n + 2 and "spread" in pad_batch(
+        None, 2, batch["rgb"].shape[1:3], with_spread=True)[0]

@@ -97,7 +97,8 @@ def abstract_variables(model, model_config, h: int = 32, w: int = 32):
     d = int(model_config.num_planes)
     args = (jax.ShapeDtypeStruct((1, h, w, 3), np.float32), jax.ShapeDtypeStruct((1, h, w, 1), np.float32),
             jax.ShapeDtypeStruct((1, d), np.float32))
-    return jax.eval_shape(lambda *a: model.init(jax.random.PRNGKey(0), *a, train=False), *args)
+    return jax.eval_shape(lambda *a: model.init(jax.random.PRNGKey(0), *a, train=False,
+                                                **model_lib.init_extras(model_config, a[1])), *args)
 
 
 @functools.lru_cache(maxsize=16)

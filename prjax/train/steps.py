@@ -78,7 +78,8 @@ def make_init(config, model, image_size):
     @jax.jit
     def init(key):
         planes = model_lib.planes_for(sparse, config.model)
-        return model.init({"params": key}, rgb, sparse, planes, train=False)
+        return model.init({"params": key}, rgb, sparse, planes, train=False,
+                          **model_lib.init_extras(config.model, sparse))
 
     compiled = []
 
