@@ -200,7 +200,7 @@ def test_mixed_in_scans_train_on_held_out_points(tmp_path):
     validate_config(c)
     ds = make_dataset(c.data, "train", 0)
     assert len(ds) == 8 and isinstance(ds.extra, Holdout)
-    s, window = ds.get(7, 1), ds.extra.dataset.get(1, 1)
+    s, window = ds.get(7, 1), ds.extra.dataset.get(3, 0)     # 2 of 5 frames per epoch: epoch 1's 2nd is frame 3
     np.testing.assert_array_equal(s["sparse"] + s["gt"], window["sparse"])
     assert _n(s["gt"]) == round(0.3 * _n(window["sparse"])) and not ((s["sparse"] > 0) & (s["gt"] > 0)).any()
     assert ds.get(0)["name"].startswith("synthetic/")
