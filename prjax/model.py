@@ -365,12 +365,27 @@ INFERENCE_KEYS = ("depth", "plane_index", "confidence", "planes")
 PRIOR_FILLS = ("pushpull", "linear")
 
 
+def host_inputs(model_config) -> tuple[str, ...]:
+    """The batch keys (:data:`prjax.data.OPTIONAL_KEYS`) computed on the host that the network of
+    ``model_config`` takes besides rgb and sparse: ``prior`` with ``model.prior_fill="linear"`` (and a prior),
+    ``spread`` with ``model.gate_spread`` too."""
+    if model_config.get("prior_fill", "pushpull") != "linear" or model_config.get("prior", "none") != "pyramid":
+        return ()
+    return ("prior", "spread") if model_config.get("gate_spread", False) else ("prior",)
+
+
+def _per_sample(sparse, fill, empty: float) -> np.ndarray:
+    """``fill`` (an (H, W, 1) map of one sample's points) of each sample of ``sparse`` (B, H, W, 1), on the host,
+    float32; ``empty`` everywhere for a sample without points (a padded batch row)."""
+    sp = np.asarray(sparse, np.float32)
+    return np.stack([fill(s) if (s > 0).any() else np.full_like(s, empty) for s in sp]).astype(np.float32)
+
+
 def prior_dense_for(sparse) -> np.ndarray:
     """``model.prior_fill="linear"``: the Delaunay linear interpolation of each sample's points
     (:func:`prjax.baselines.linear_fill`, on the host), (B, H, W, 1) float32; zeros for a sample
     without points (a padded batch row)."""
-    sp = np.asarray(sparse, np.float32)
-    return np.stack([linear_fill(s) if (s > 0).any() else np.zeros_like(s) for s in sp]).astype(np.float32)
+    return _per_sample(sparse, linear_fill, 0.0)
 
 
 def init_extras(model_config, sparse) -> dict:
@@ -382,8 +397,7 @@ def init_extras(model_config, sparse) -> dict:
 def prior_spread_for(sparse) -> np.ndarray:
     """``model.gate_spread``'s input: :func:`prjax.baselines.spread_feature` of each sample's points (on the
     host), (B, H, W, 1) float32; ones for a sample without points (a padded batch row)."""
-    sp = np.asarray(sparse, np.float32)
-    return np.stack([spread_feature(s) if (s > 0).any() else np.ones_like(s) for s in sp]).astype(np.float32)
+    return _per_sample(sparse, spread_feature, 1.0)
 
 
 def resize_inputs(rgb, sparse, size):
@@ -434,12 +448,12 @@ def _inference_fn(model_config: ml_collections.FrozenConfigDict, keys: tuple) ->
             return inference_outputs(out, sparse, keys)
         return {k: out[k] for k in keys + ("planes",) if k in out}
 
-    linear = model_config.get("prior_fill", "pushpull") == "linear" and model_config.get("prior") == "pyramid"
+    inputs = host_inputs(model_config)
+    linear, gate_spread = "prior" in inputs, "spread" in inputs
     max_side = int(model_config.get("inference_max_side", 0) or 0)
     scales, flat = multiscale_settings(model_config)
     if not linear and not max_side and not scales and not flat:
         return infer
-    gate_spread = bool(model_config.get("gate_spread", False))
 
     def spread_for(sparse):
         return prior_spread_for(sparse) if gate_spread else None

@@ -32,7 +32,7 @@ def test_linear_prior_samples_carry_the_linear_interpolation(tmp_path):
     assert b["prior"].shape == (2, 32, 48, 1)
     padded, n = pad_batch(b, 4, (32, 48))
     assert n == 2 and padded["prior"].shape == (4, 32, 48, 1) and not padded["prior"][2:].any()
-    assert "prior" in pad_batch(None, 2, (32, 48), with_prior=True)[0]
+    assert "prior" in pad_batch(None, 2, (32, 48), optional=("prior",))[0]
 
 
 @pytest.mark.slow(reason="fine-tunes the 14 M-parameter shipped model")

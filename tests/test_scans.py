@@ -333,4 +333,4 @@ def test_gate_spread_samples_carry_the_spread_of_their_input_points(tmp_path):
     from prjax.data.pipeline import pad_batch      # validation pads the batch it feeds the eval step
     padded, n = pad_batch(batch, len(batch["rgb"]) + 2, batch["rgb"].shape[1:3])
     assert n == len(batch["rgb"]) and padded["spread"].shape[0] == n + 2 and "spread" in pad_batch(
-        None, 2, batch["rgb"].shape[1:3], with_spread=True)[0]
+        None, 2, batch["rgb"].shape[1:3], optional=("spread",))[0]

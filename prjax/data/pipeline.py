@@ -373,20 +373,17 @@ class Holdout:
         return s
 
 
-def pad_batch(batch: dict | None, rows: int, image_shape, with_prior: bool | None = None,
-              with_spread: bool | None = None) -> tuple[dict, int]:
-    """``rgb``/``sparse``/``gt`` (and ``prior``: ``with_prior``, ``spread``: ``with_spread``, each by default
-    when the batch has one) of a host batch padded to ``rows`` with empty frames (gt = 0, so they count for no
-    metric; sparse = 0) -> (padded batch, number of real rows). ``None`` = no rows."""
+def pad_batch(batch: dict | None, rows: int, image_shape, optional: tuple | None = None) -> tuple[dict, int]:
+    """``rgb``/``sparse``/``gt`` and the ``optional`` keys of :data:`OPTIONAL_KEYS` (one channel each; None:
+    those the batch has; a model's: :func:`prjax.model.host_inputs`) of a host batch padded to ``rows`` with
+    empty frames (gt = 0, so they count for no metric; sparse = 0) -> (padded batch, number of real rows).
+    ``None`` = no rows."""
     h, w = image_shape
     n = 0 if batch is None else len(batch["rgb"])
     out = {}
-    if with_prior is None:
-        with_prior = batch is not None and "prior" in batch
-    if with_spread is None:
-        with_spread = batch is not None and "spread" in batch
-    keys = ((("rgb", 3), ("sparse", 1), ("gt", 1)) + ((("prior", 1),) if with_prior else ())
-            + ((("spread", 1),) if with_spread else ()))
+    if optional is None:
+        optional = () if batch is None else tuple(k for k in OPTIONAL_KEYS if k in batch)
+    keys = (("rgb", 3), ("sparse", 1), ("gt", 1)) + tuple((k, 1) for k in optional)
     for k, c in keys:
         v = np.zeros((0, h, w, c), np.float32) if n == 0 else np.asarray(batch[k], np.float32)
         if n < rows:

@@ -11,6 +11,7 @@ import numpy as np
 from flax import serialization
 
 from prjax import checkpoint as ckpt_lib
+from prjax import model as model_lib
 from prjax.config import run_config
 from prjax.data import pipeline
 from prjax.errors import DataError, OutputError
@@ -27,9 +28,10 @@ def _make_data(config, shard_index: int, shard_count: int):
     train_ds = pipeline.make_dataset(config.data, "train", config.seed)
     val_ds = pipeline.validation_split(config.data, config.seed)   # scans alone: --holdout's points
     # the host's linear prior, as at inference, from the input points (after any hold-out: wrapped outside it)
-    if config.model.get("prior_fill", "pushpull") == "linear":
+    inputs = model_lib.host_inputs(config.model)
+    if "prior" in inputs:
         flat = config.loss.get("flat_spread", 0.0)      # the training loss's pull to the prior (not validation's)
-        spread = bool(config.model.get("gate_spread", False))     # the gate's input (model.gate_spread)
+        spread = "spread" in inputs                     # the gate's input (model.gate_spread)
         train_ds, val_ds = pipeline.LinearPrior(train_ds, flat, spread), pipeline.LinearPrior(val_ds, spread=spread)
     common = dict(prefetch=config.data.prefetch, num_workers=config.data.num_workers,
                   shard_index=shard_index, shard_count=shard_count)
