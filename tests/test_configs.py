@@ -9,7 +9,8 @@ import pytest
 
 from conftest import call_main
 
-from prjax.config import base_config, config_from_dict, config_to_dict, load_config_file, validate_config
+from prjax.checkpoint.schema import read_model
+from prjax.config import base_config, load_config_file, validate_config
 from prjax.tools import evaluate as evaluate_cli
 from prjax.tools import train as train_cli
 
@@ -50,8 +51,7 @@ def test_the_outdoor_recipe_ships_the_shipped_read_out(tmp_path, capsys):
     argv[argv.index("--out") + 1] = str(tmp_path / "out")
     assert call_main(ship.main, argv, capsys)[0] == 0
     # read through the schema, as a checkpoint's settings are: a field added after the shipped model counts as its default
-    got, want = (config_to_dict(config_from_dict({"model": json.loads((d / "config.json").read_text())["model"]}))["model"]
-                 for d in (tmp_path / "out", shipped))
+    got, want = (read_model(json.loads((d / "config.json").read_text())) for d in (tmp_path / "out", shipped))
     assert got == want and want["inference_scales"] and want["inference_flat_spread"] > 0
 
 

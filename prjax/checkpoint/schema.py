@@ -25,6 +25,12 @@ def model_settings(config) -> dict:
     return config_to_dict(config)["model"]
 
 
+def read_model(d: dict) -> dict:
+    """The ``model`` part of a saved config dict ``d`` read through the schema
+    (:func:`prjax.config.config_from_dict`): a field added to prjax after ``d`` was saved has its default."""
+    return config_to_dict(config_from_dict({"model": d.get("model", {})}))["model"]
+
+
 def config_differences(old: dict, new: dict) -> dict:
     """``{field: (old, new)}`` for every dotted field whose value differs."""
     a, b = flatten_dict(old), flatten_dict(new)
@@ -35,9 +41,7 @@ def model_differences(old: dict, new: dict) -> dict:
     """The ``model.*`` differences that change the network (all but :data:`COMPATIBLE_MODEL_FIELDS`). Both sides
     are read through the schema first (:func:`prjax.config.config_from_dict`), so a field added to prjax
     after a checkpoint was saved counts with its default, not as a difference."""
-    def schema(d):
-        return {"model": config_to_dict(config_from_dict({"model": d.get("model", {})}))["model"]}
-    return {k: v for k, v in config_differences(schema(old), schema(new)).items()
+    return {k: v for k, v in config_differences({"model": read_model(old)}, {"model": read_model(new)}).items()
             if k.startswith("model.") and k[len("model."):] not in COMPATIBLE_MODEL_FIELDS}
 
 
