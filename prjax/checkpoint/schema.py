@@ -28,7 +28,7 @@ def model_settings(config) -> dict:
 def read_model(d: dict) -> dict:
     """The ``model`` part of a saved config dict ``d`` read through the schema
     (:func:`prjax.config.config_from_dict`): a field added to prjax after ``d`` was saved has its default."""
-    return config_to_dict(config_from_dict({"model": d.get("model", {})}))["model"]
+    return model_settings(config_from_dict({"model": d.get("model", {})}))
 
 
 def config_differences(old: dict, new: dict) -> dict:
