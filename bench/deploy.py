@@ -1,5 +1,5 @@
 """Deployment benchmark (issue 24): latency per frame and peak memory of PR-Net inference at batch 1 in
-three runtimes, in one session on this machine: prjax jit (prjax.model.inference_fn), the exported ONNX
+three runtimes, in one session on this machine: prjax jit (prjax.readout.inference_fn), the exported ONNX
 file in ONNX Runtime (prjax-export --format onnx), and the PyTorch reference network
 (../shared/bench/torch_prnet.py, eval mode, torch.inference_mode).
 
@@ -105,11 +105,11 @@ def child_prjax(a) -> dict:
     import jax  # noqa: PLC0415
 
     import prjax  # noqa: PLC0415
-    from prjax import model as model_lib  # noqa: PLC0415
+    from prjax import readout  # noqa: PLC0415
 
     import_rss = _rss_mb()
     cfg, _, variables = _paper_net(a.planes)
-    fn = model_lib.inference_fn(cfg.model)
+    fn = readout.inference_fn(cfg.model)
     rgb, sparse = _inputs(a.height, a.width)
     r = _time(lambda: jax.block_until_ready(fn(variables, rgb, sparse)["depth"]), a.warmup, a.iters)
     return {**r, "version": f"jax {jax.__version__}, jaxlib {jax.lib.__version__}, prjax {prjax.__version__}",

@@ -3,7 +3,7 @@
     python bench/outdoor_predict.py [--repeats 3] [--checkpoint pretrained/outdoor]
 
 One real frame of each size under ../shared/realdata (a KITTI crop, 1216x352, and a PandaSet frame, 960x540),
-batch 1, ``prjax.model.inference_fn`` as evaluate and predict call it (the linear prior included, NumPy out).
+batch 1, ``prjax.readout.inference_fn`` as evaluate and predict call it (the linear prior included, NumPy out).
 The two read-outs alternate (after one call of each that compiles), so that both see the same machine load;
 the medians and their ratio are printed as JSON with the CPU model. Skips a size whose frames are absent.
 """
@@ -23,7 +23,7 @@ import numpy as np
 from prjax import enable_compilation_cache
 from prjax import evaluate as ev
 from prjax.checkpoint import load_checkpoint
-from prjax.model import inference_fn, single_size
+from prjax.readout import inference_fn, single_size
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "pretrained"))
 import report_outdoor as ro  # noqa: E402

@@ -32,7 +32,7 @@ from prjax import enable_compilation_cache, pr, viz
 from prjax import evaluate as ev
 from prjax import metrics as metrics_lib
 from prjax.checkpoint import load_checkpoint
-from prjax.model import inference_fn
+from prjax.readout import inference_fn
 from prjax.robustness import Settings, run_robustness
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
@@ -45,7 +45,7 @@ READOUTS = {"pr": "PR-Net (full PR output)", "planes": "planes only (sum d_p sig
 
 
 def readouts_fn(model_config):
-    """The read-outs of one network through :func:`prjax.model.inference_fn` (with ``model_config``'s
+    """The read-outs of one network through :func:`prjax.readout.inference_fn` (with ``model_config``'s
     inference settings: prior fill, working size), as evaluate and predict run it."""
     f = inference_fn(model_config, keys=("depth", "plane_depth", "plane_index", "residual", "confidence", "planes"))
 

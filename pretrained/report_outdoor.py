@@ -34,7 +34,7 @@ from prjax import baselines as bl
 from prjax import enable_compilation_cache, viz
 from prjax import evaluate as ev
 from prjax.checkpoint import load_checkpoint
-from prjax.model import inference_fn
+from prjax.readout import inference_fn
 from prjax.robustness import Settings, run_robustness
 
 REPO = pathlib.Path(__file__).resolve().parents[1]

@@ -33,9 +33,10 @@ from prjax.data import pipeline
 from prjax.data.sparse import HOLDOUT_PATTERNS, PATTERNS
 from prjax.errors import ConfigError
 from prjax.losses import RESIDUAL_FROM_DEPTH, RESIDUAL_TARGETS
-from prjax.model import MODELS, PRIOR_FILLS
-from prjax.prior import PRIORS
+from prjax.model import MODELS
 from prjax.paths import absolute, not_found
+from prjax.prior import PRIORS
+from prjax.readout import PRIOR_FILLS
 
 CONFIG_DIR = pathlib.Path(__file__).resolve().parents[1] / "configs"
 
@@ -102,7 +103,7 @@ def base_config() -> ml_collections.ConfigDict:
                                       # pixel's Delaunay triangle is (prjax.baselines.spread_feature), zero-init
     c.model.prior_fill = "pushpull"   # what feeds the prior branch: "pushpull" (in the graph) | "linear" (the
                                       # Delaunay interpolation, on the host: in the data pipeline when training)
-    # an inference-time setting (it does not change the parameters; prjax.model.inference_fn):
+    # an inference-time setting (it does not change the parameters; prjax.readout.inference_fn):
     c.model.inference_max_side = 0    # > 0: frames with a longer side run at that size, outputs resized back
     c.model.inference_scales = ()     # also run at the frame resized by each factor (points kept); depths averaged
     c.model.inference_flat_spread = 0.0   # > 0: towards linear interpolation on flat Delaunay triangles:

@@ -27,7 +27,7 @@ UA/DA, or a UR/DR frame whose points give no usable range (one distinct depth: t
 points at 20 m into <= 10.07 m. prjax then trusts the measurement where the model cannot follow it:
 
 * **at** a valid sparse point beyond the range, the output depth is the measured value
-  (:func:`keep_measured`, applied by :func:`prjax.model.inference_fn` - predict, evaluate, robustness -
+  (:func:`keep_measured`, applied by :func:`prjax.readout.inference_fn` - predict, evaluate, robustness -
   and by the exported function; not in training, whose loss needs the network's own read-out);
 * **near** it (every other pixel, neighbours included) the output stays the network's read-out, inside
   the range: prjax does not extrapolate a value the network cannot represent to pixels nobody measured.

@@ -64,8 +64,8 @@ from prjax.config import apply_overrides, config_to_dict
 from prjax.data import pipeline
 from prjax.data.sparse import holdout_unscored
 from prjax.errors import DataError, OutputError, UsageError
-from prjax.model import inference_fn
 from prjax.paths import absolute, not_found
+from prjax.readout import inference_fn
 
 __all__ = ["BASELINE_METHODS", "evaluate", "format_table", "json_default", "table_units"]
 

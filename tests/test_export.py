@@ -2,7 +2,7 @@
 fresh process without the model code, equal to model.apply; CLI errors.
 
 Compile budget: the reference is the session's cached 32x48 batch-1 forward pass
-(prjax.model.inference_fn, shared with tests/test_evaluate.py); the reloaded function
+(prjax.readout.inference_fn, shared with tests/test_evaluate.py); the reloaded function
 compiles once in the subprocess (at batch 3, to exercise the symbolic batch).
 """
 import json
@@ -17,7 +17,7 @@ import pytest
 
 from prjax import checkpoint as ckpt_lib
 from prjax import export as export_lib
-from prjax.model import inference_fn
+from prjax.readout import inference_fn
 from prjax.tools import export as export_cli
 from conftest import TINY_H, TINY_W, call_main
 

@@ -1,4 +1,4 @@
-"""The inference-time settings of prjax.model.inference_fn: model.prior_fill="linear" (the prior branch
+"""The inference-time settings of prjax.readout.inference_fn: model.prior_fill="linear" (the prior branch
 gets the host's Delaunay interpolation), model.inference_max_side (large frames run at a smaller
 size, the outputs resized back) and model.inference_scales / inference_flat_spread (the depths at several
 sizes averaged, pulled towards linear interpolation on flat triangles), against independent computations."""
@@ -9,6 +9,7 @@ import pytest
 
 from conftest import config_with
 from prjax import model as model_lib
+from prjax import readout
 from prjax.baselines import linear_fill, triangle_spread
 from prjax.config import validate_config
 from prjax.errors import ConfigError
@@ -68,18 +69,18 @@ def _forward(model, mc, variables, rgb, sparse, prior_dense=None):
 
 
 def test_working_size():
-    assert model_lib.working_size(480, 640, 0) == (480, 640)
-    assert model_lib.working_size(228, 304, 320) == (228, 304)
-    assert model_lib.working_size(480, 640, 320) == (240, 320)
-    assert model_lib.working_size(480, 640, 256) == (192, 256)
-    assert model_lib.working_size(352, 1216, 400) == (116, 400)
+    assert readout.working_size(480, 640, 0) == (480, 640)
+    assert readout.working_size(228, 304, 320) == (228, 304)
+    assert readout.working_size(480, 640, 320) == (240, 320)
+    assert readout.working_size(480, 640, 256) == (192, 256)
+    assert readout.working_size(352, 1216, 400) == (116, 400)
 
 
 def test_resize_inputs_keeps_the_points_and_averages_the_rgb():
     rng = np.random.default_rng(1)
     rgb = rng.random((2, 40, 60, 3)).astype(np.float32)
     sparse = np.where(rng.random((2, 40, 60, 1)) < 0.2, rng.uniform(1, 5, (2, 40, 60, 1)), 0).astype(np.float32)
-    small_rgb, small = model_lib.resize_inputs(rgb, sparse, (20, 30))
+    small_rgb, small = readout.resize_inputs(rgb, sparse, (20, 30))
     np.testing.assert_allclose(small_rgb, rgb.reshape(2, 20, 2, 30, 2, 3).mean(axis=(2, 4)), atol=1e-6)
     for b in range(2):
         cells = {}
@@ -93,20 +94,20 @@ def test_resize_inputs_keeps_the_points_and_averages_the_rgb():
 
 def test_linear_prior_fill_equals_forward_with_the_linear_interpolation(net):
     mc, model, variables, rgb, sparse, _ = net
-    got = model_lib.inference_fn(_with(mc, prior_fill="linear"))(variables, rgb, sparse)
+    got = readout.inference_fn(_with(mc, prior_fill="linear"))(variables, rgb, sparse)
     dense = linear_fill(sparse[0])[None]
     ref = _forward(model, mc, variables, rgb, sparse, prior_dense=dense)
     np.testing.assert_allclose(np.asarray(got["depth"]), np.asarray(ref["depth"]), rtol=1e-5, atol=1e-5)
-    pushpull = model_lib.inference_fn(mc)(variables, rgb, sparse)
+    pushpull = readout.inference_fn(mc)(variables, rgb, sparse)
     assert np.abs(np.asarray(pushpull["depth"]) - np.asarray(got["depth"])).max() > 1e-3   # the fill matters
 
 
 def test_max_side_runs_the_network_at_the_working_size(net):
     mc, model, variables, rgb, sparse, _ = net
-    got = model_lib.inference_fn(_with(mc, inference_max_side=24))(variables, rgb, sparse)
+    got = readout.inference_fn(_with(mc, inference_max_side=24))(variables, rgb, sparse)
     assert {k: np.shape(v) for k, v in got.items() if k != "planes"} == {
         "depth": (1, H, W, 1), "plane_index": (1, H, W, 1), "confidence": (1, H, W, 1)}
-    small_rgb, small_sparse = model_lib.resize_inputs(rgb, sparse, (16, 24))
+    small_rgb, small_sparse = readout.resize_inputs(rgb, sparse, (16, 24))
     ref = _forward(model, mc, variables, small_rgb, small_sparse)
     up = cv2.resize(np.asarray(ref["depth"])[0, ..., 0], (W, H), interpolation=cv2.INTER_LINEAR)
     np.testing.assert_allclose(np.asarray(got["depth"])[0, ..., 0], up, rtol=1e-5, atol=1e-5)
@@ -137,7 +138,7 @@ def test_points_beyond_the_models_range_keep_their_measured_values(net, max_side
     mc, model, variables, rgb, _, _ = net
     sparse = np.zeros((1, H, W, 1), np.float32)
     sparse[0, 3::7, 2::9] = 20.0
-    got = model_lib.inference_fn(_with(mc, inference_max_side=max_side))(variables, rgb, sparse)
+    got = readout.inference_fn(_with(mc, inference_max_side=max_side))(variables, rgb, sparse)
     d, at = np.asarray(got["depth"])[0, ..., 0], sparse[0, ..., 0] > 0
     _, hi = depth_lib.model_range(np.asarray(got["planes"]))
     assert (d[at] == 20.0).all()
@@ -160,7 +161,7 @@ def test_prior_gate_starts_as_the_half_blend_of_the_loaded_network_and_its_prior
     merged = ckpt_lib.merge_variables(fresh, jax.device_get(variables))
     assert np.all(np.asarray(merged["params"]["head_g"]["kernel"]) == 0)
     got = jax.jit(lambda v: gated.apply(v, rgb, sparse, planes, train=False))(merged)
-    ref = model_lib.inference_fn(mc)(variables, rgb, sparse)     # the points are in range: depth = forward's
+    ref = readout.inference_fn(mc)(variables, rgb, sparse)     # the points are in range: depth = forward's
     np.testing.assert_allclose(got["pr_depth"], ref["depth"], rtol=1e-5, atol=1e-5)
     prior = np.asarray(prior_lib.pyramid_fill(sparse)[0])
     np.testing.assert_allclose(got["depth"], 0.5 * (prior + np.asarray(ref["depth"])), rtol=1e-5, atol=1e-5)
@@ -214,16 +215,16 @@ def test_multiscale_depth_is_the_mean_of_the_sizes_then_the_flat_blend(net):
     inference_max_side does); with model.inference_flat_spread s: linear + min(1, spread / s) (mean - linear)."""
     mc, model, variables, rgb, sparse, _ = net
     native = np.asarray(_forward(model, mc, variables, rgb, sparse)["depth"])[0, ..., 0]
-    small_rgb, small_sparse = model_lib.resize_inputs(rgb, sparse, (16, 24))
+    small_rgb, small_sparse = readout.resize_inputs(rgb, sparse, (16, 24))
     half = cv2.resize(np.asarray(_forward(model, mc, variables, small_rgb, small_sparse)["depth"])[0, ..., 0], (W, H),
                       interpolation=cv2.INTER_LINEAR)
     mean = (native + half) / 2
-    got = model_lib.inference_fn(_with(mc, inference_scales=(0.5,)))(variables, rgb, sparse)
+    got = readout.inference_fn(_with(mc, inference_scales=(0.5,)))(variables, rgb, sparse)
     np.testing.assert_allclose(np.asarray(got["depth"])[0, ..., 0], mean, rtol=1e-5, atol=1e-5)
     assert np.abs(mean - native).max() > 1e-3                      # the second size matters
-    one = model_lib.inference_fn(model_lib.single_size(_with(mc, inference_scales=(0.5,), inference_flat_spread=0.3)))
+    one = readout.inference_fn(readout.single_size(_with(mc, inference_scales=(0.5,), inference_flat_spread=0.3)))
     np.testing.assert_allclose(np.asarray(one(variables, rgb, sparse)["depth"])[0, ..., 0], native, rtol=1e-5, atol=1e-5)
-    blend = model_lib.inference_fn(_with(mc, inference_scales=(0.5,), inference_flat_spread=0.3))(variables, rgb, sparse)
+    blend = readout.inference_fn(_with(mc, inference_scales=(0.5,), inference_flat_spread=0.3))(variables, rgb, sparse)
     lin, spread = linear_fill(sparse[0])[..., 0], triangle_spread(sparse[0])[..., 0]
     w = np.clip(spread / 0.3, 0, 1)
     assert 0 < w.min() < 1 and (w == 1).any()
@@ -240,7 +241,7 @@ def test_multiscale_depth_is_the_mean_of_the_sizes_then_the_flat_blend(net):
 def test_bad_multiscale_settings_are_one_line(net, fields, message):
     mc = net[0]
     with pytest.raises(ConfigError, match=message):
-        model_lib.inference_fn(_with(mc, **fields))
+        readout.inference_fn(_with(mc, **fields))
 
 
 def test_spread_feature_by_hand():
@@ -255,7 +256,7 @@ def test_spread_feature_by_hand():
     assert t[1, 1] == pytest.approx(0.5 / 0.7) and t[9, 9] == 1.0
     d[9, 0] = 2.0
     assert spread_feature(d)[1, 1, 0] == 0.0
-    rows = model_lib.prior_spread_for(np.stack([d[..., None], np.zeros((10, 10, 1), np.float32)]))
+    rows = readout.prior_spread_for(np.stack([d[..., None], np.zeros((10, 10, 1), np.float32)]))
     assert rows.shape == (2, 10, 10, 1) and rows[0, 1, 1, 0] == 0.0 and (rows[1] == 1).all()
 
 
@@ -271,7 +272,7 @@ def test_gate_spread_starts_as_the_gated_network_and_its_head_moves_the_gate(net
     mc_s = _with(mc_g, gate_spread=True)
     spread_net = model_lib.build_model(mc_s)
     planes = model_lib.planes_for(sparse, mc)
-    lin, t = model_lib.prior_dense_for(sparse), model_lib.prior_spread_for(sparse)
+    lin, t = readout.prior_dense_for(sparse), readout.prior_spread_for(sparse)
     fresh = jax.device_get(jax.jit(lambda key: spread_net.init(key, rgb, sparse, planes, train=False, prior_dense=lin,
                                                                prior_spread=t))(jax.random.PRNGKey(1)))
     g_vars = ckpt_lib.merge_variables(fresh_gated, jax.device_get(variables))
@@ -289,7 +290,7 @@ def test_gate_spread_starts_as_the_gated_network_and_its_head_moves_the_gate(net
     moved["params"]["head_gs"]["kernel"] = np.full_like(merged["params"]["head_gs"]["kernel"], 0.01)
     a, b = np.asarray(apply_s(moved, t)["gate"]), np.asarray(apply_s(moved, np.zeros_like(t))["gate"])
     assert np.abs(a - b).max() > 1e-4                                  # the spread reaches the gate
-    one = model_lib.inference_fn(mc_s)(merged, rgb, sparse)
+    one = readout.inference_fn(mc_s)(merged, rgb, sparse)
     np.testing.assert_allclose(one["depth"], ref["depth"], rtol=1e-5, atol=1e-5)
     with pytest.raises(ValueError, match="model.gate_spread: the network needs prior_spread"):
         spread_net.apply(merged, rgb, sparse, planes, train=False, prior_dense=lin)

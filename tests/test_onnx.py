@@ -35,6 +35,7 @@ from prjax import export as export_lib
 from prjax import guided_filter as gf_lib
 from prjax import layers
 from prjax import model as model_lib
+from prjax import readout
 from prjax import portable
 from prjax import pr
 from prjax.errors import DataError, ExportError
@@ -302,7 +303,7 @@ def test_cli_onnx_round_trip_batch_of_two(tiny_workdir, tmp_path, capsys):
     sparse = np.where(rng.random((2, TINY_H, TINY_W, 1)) < 0.02, gt, 0).astype(np.float32)
     got = m(rgb, sparse)
     ck = ckpt_lib.load_checkpoint(tiny_workdir)
-    fn = model_lib.inference_fn(ck.config.model)
+    fn = readout.inference_fn(ck.config.model)
     _compare(got, [fn(ck.variables, rgb[i:i + 1], sparse[i:i + 1]) for i in range(2)])
     with pytest.raises(ValueError, match="export again with --height 32 --width 32"):
         m(rgb[:, :32, :32], sparse[:, :32, :32])
@@ -363,7 +364,7 @@ def test_shipped_model_on_the_real_nyu_frames(shipped, realdata, tmp_path):
     assert meta["inputs"] == ["rgb", "sparse", "prior"] and meta["prior_fill"] == "linear"
     path = export_lib.save_onnx(tmp_path / "indoor.onnx", proto)
     m = export_lib.OnnxModel(path)
-    fn = model_lib.inference_fn(shipped.config.model)
+    fn = readout.inference_fn(shipped.config.model)
     frames = _nyu(realdata)
     for crop in (None, (228, 304)):
         for k in range(0, len(frames) - 1, 2):
@@ -391,7 +392,7 @@ def test_shipped_model_on_the_real_kitti_frames(shipped, realdata, tmp_path):
     proto, meta = export_lib.export_onnx(shipped, 352, 1216)
     assert (meta["height"], meta["width"], meta["batch"]) == (76, 256, 1)
     m = export_lib.OnnxModel(export_lib.save_onnx(tmp_path / "indoor_kitti.onnx", proto))
-    fn = model_lib.inference_fn(shipped.config.model)
+    fn = readout.inference_fn(shipped.config.model)
     for f in files:
         image = base / "image" / f.name.replace("velodyne_raw", "image")
         rgb = cv2.cvtColor(cv2.imread(str(image), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB).astype(np.float32)[None] / 255

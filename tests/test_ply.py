@@ -96,7 +96,7 @@ def test_predict_writes_the_point_cloud_of_its_depth(tiny_workdir, tmp_path, cap
     """The 32x48 frame of the tiny checkpoint (compiled already by the predict and evaluate tests)."""
     from prjax.checkpoint import load_checkpoint
     from prjax.data.folder import load_frame
-    from prjax.model import inference_fn
+    from prjax.readout import inference_fn
 
     rng = np.random.default_rng(1)
     src = tmp_path / "in"

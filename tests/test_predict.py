@@ -20,10 +20,10 @@ import pytest
 from conftest import call_main
 
 from prjax import predict
-from prjax.errors import UsageError
-from prjax.model import inference_fn
-from prjax.predict import run as predict_run
 from prjax.data.io import read_depth_png
+from prjax.errors import UsageError
+from prjax.predict import run as predict_run
+from prjax.readout import inference_fn
 from prjax.tools import predict as predict_cli
 
 REPO = pathlib.Path(__file__).resolve().parents[1]

@@ -316,7 +316,7 @@ def test_flat_spread_pulls_the_training_depth_to_the_prior_on_flat_triangles(tmp
 
 def test_gate_spread_samples_carry_the_spread_of_their_input_points(tmp_path):
     """model.gate_spread: training and validation samples carry spread = spread_feature of their input points
-    (after the hold-out), what inference computes for the gate (prjax.model.prior_spread_for)."""
+    (after the hold-out), what inference computes for the gate (prjax.readout.prior_spread_for)."""
     from prjax.train.setup import _make_data
 
     cfg = small_config(**{"model.prior": "pyramid", "model.prior_fill": "linear", "model.prior_gate": True,

@@ -21,7 +21,7 @@ import report_outdoor as ro  # noqa: E402
 from prjax import baselines as bl, enable_compilation_cache, evaluate as ev  # noqa: E402
 from prjax.checkpoint import load_checkpoint  # noqa: E402
 from prjax.metrics import depth_metrics  # noqa: E402
-from prjax.model import inference_fn, single_size  # noqa: E402
+from prjax.readout import inference_fn, single_size  # noqa: E402
 
 KEYS = ("depth", "pr_depth", "gate", "planes", "plane_index", "residual")
 

@@ -14,7 +14,7 @@ import numpy as np
 import prjax
 from prjax.checkpoint import load_checkpoint
 from prjax.data.nyu import NYUDataset
-from prjax.model import inference_fn
+from prjax.readout import inference_fn
 
 REALDATA = pathlib.Path(os.environ.get("PRJAX_REALDATA", pathlib.Path(__file__).resolve().parents[3] / "shared" /
                                        "realdata"))

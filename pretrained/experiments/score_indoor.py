@@ -27,7 +27,7 @@ from prjax import evaluate as ev
 from prjax import metrics
 from prjax.checkpoint import load_for_inference
 from prjax.config import base_config
-from prjax.model import inference_fn
+from prjax.readout import inference_fn
 
 REPO = pathlib.Path(__file__).resolve().parents[2]
 REALDATA = REPO.parent / "shared" / "realdata"

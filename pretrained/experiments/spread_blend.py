@@ -17,7 +17,7 @@ checkpoint that need no training:
 * ``spread<s>``: linear + w (net - linear), ``w = min(1, spread / s)``, where ``spread`` is the relative depth
   range (max - min) / min of the corners of the pixel's Delaunay triangle (w = 1 outside the hull);
 * ``dist<k>``: the same with ``w = min(1, distance to the nearest point / k px)``;
-* ``scale<f>``: the network run on the frame resized by f (points kept, ``prjax.model.resize_inputs``), its
+* ``scale<f>``: the network run on the frame resized by f (points kept, ``prjax.readout.resize_inputs``), its
   depth resized back; ``tta_scales``: the mean of the scales 0.75, 1 and 1.25 (training zoomed by 0.5-1.5);
   ``tta_corr``: linear interpolation at the frame's size plus the mean of the three scales' corrections to
   their own linear interpolation (each resized back), and ``tta_corr_spread<s>`` that mean gated as ``spread<s>``;
@@ -42,7 +42,7 @@ import report_outdoor as ro  # noqa: E402
 from prjax import baselines as bl, enable_compilation_cache, evaluate as ev  # noqa: E402
 from prjax.checkpoint import load_checkpoint  # noqa: E402
 from prjax.metrics import depth_metrics  # noqa: E402
-from prjax.model import inference_fn, resize_inputs, resize_outputs, single_size  # noqa: E402
+from prjax.readout import inference_fn, resize_inputs, resize_outputs, single_size  # noqa: E402
 
 SPREADS = (0.01, 0.02, 0.05, 0.1, 0.2)
 DISTS = (2, 4, 8)

@@ -6,7 +6,7 @@ Stage 2 trains the outdoor network to predict held-out points from the other 80 
 sees every point. This scores, on spread_blend.py's four sets (report_outdoor.py's three and
 ``pandaset_val_holdout``, the PandaSet validation frames with 20 % of their own scan held out):
 
-* ``net``, ``linear``: the single-size network on every point (``prjax.model.single_size``) and linear
+* ``net``, ``linear``: the single-size network on every point (``prjax.readout.single_size``) and linear
   interpolation;
 * ``o36``: the shipped read-out of O36 (the mean of the sizes 0.75, 1, 1.25 on every point, pulled to linear
   where the Delaunay triangle of the points is flat, spread < 0.2);
@@ -31,7 +31,7 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 from spread_blend import score_sets  # noqa: E402
 
 from prjax import baselines as bl  # noqa: E402
-from prjax.model import resize_inputs, resize_outputs  # noqa: E402
+from prjax.readout import resize_inputs, resize_outputs  # noqa: E402
 
 SIZES = (0.75, 1.0, 1.25)
 N_SUBSETS = 16                       # of keep 0.8: K = 4, 8, 16 are its first K

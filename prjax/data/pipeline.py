@@ -306,7 +306,7 @@ def shared_frames(a, b) -> int:
 class LinearPrior:
     """A dataset whose samples also carry ``prior``: the Delaunay linear interpolation of their sparse points
     (:func:`prjax.baselines.linear_fill`; zeros without points), what ``model.prior_fill="linear"`` feeds the
-    prior branch. Computed here on the host, in the data threads, as :func:`prjax.model.inference_fn` does
+    prior branch. Computed here on the host, in the data threads, as :func:`prjax.readout.inference_fn` does
     at inference, so training sees what inference sees. ``flat_spread`` > 0 (``loss.flat_spread``): they also
     carry ``flat_weight``, :func:`prjax.baselines.flat_weight` of their points (ones without points), the
     pull to the prior on flat triangles that the training loss applies to the depth. ``spread``
@@ -375,7 +375,7 @@ class Holdout:
 
 def pad_batch(batch: dict | None, rows: int, image_shape, optional: tuple | None = None) -> tuple[dict, int]:
     """``rgb``/``sparse``/``gt`` and the ``optional`` keys of :data:`OPTIONAL_KEYS` (one channel each; None:
-    those the batch has; a model's: :func:`prjax.model.host_inputs`) of a host batch padded to ``rows`` with
+    those the batch has; a model's: :func:`prjax.readout.host_inputs`) of a host batch padded to ``rows`` with
     empty frames (gt = 0, so they count for no metric; sparse = 0) -> (padded batch, number of real rows).
     ``None`` = no rows."""
     h, w = image_shape

@@ -8,7 +8,7 @@ What is exported: ``f(weights, rgb, sparse) -> {"depth", "plane_index", "confide
 (regression networks: ``{"depth"}``), the eval-mode forward pass of
 :func:`prjax.model.forward`, with the planes computed inside from the sparse input
 (``pr.make_planes``, the config's setup and depth range), and the read-out of
-:func:`prjax.model.inference_outputs` (as predict: the measured value at a sparse point beyond
+:func:`prjax.readout.inference_outputs` (as predict: the measured value at a sparse point beyond
 the model's range, :mod:`prjax.depth`).
 
 * Shapes: ``rgb`` float32 ``(b, H, W, 3)`` in [0, 1], ``sparse`` float32 ``(b, H, W, 1)`` in
@@ -53,7 +53,7 @@ converts the flat jaxpr with its primitive plugins only. Inputs ``rgb`` (B, h, w
 ``depth`` (B, h, w, 1) metres and (PR-Net) ``confidence``. B, h and w are **fixed** (``--batch``, the frame
 size or its working size with ``model.inference_max_side``). The JSON metadata (sizes, inputs, the config)
 is the model's ``metadata_props["prjax"]`` (:func:`read_onnx_metadata`). What the graph does not compute
-runs on the host, in numpy / OpenCV / SciPy with the functions :func:`prjax.model.inference_fn` uses:
+runs on the host, in numpy / OpenCV / SciPy with the functions :func:`prjax.readout.inference_fn` uses:
 :func:`onnx_inputs` (working-size resize, the linear prior) and :func:`onnx_outputs` (resize back);
 :class:`OnnxModel` runs a file in ONNX Runtime with both.
 

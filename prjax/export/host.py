@@ -1,4 +1,4 @@
-"""The host side of an ONNX export (numpy, OpenCV, SciPy), with the functions :func:`prjax.model.inference_fn` uses:
+"""The host side of an ONNX export (numpy, OpenCV, SciPy), with the functions :func:`prjax.readout.inference_fn` uses:
 the frames checked and brought to the graph's feeds (:func:`onnx_inputs`: uint8 or [0, 1] RGB, predict's checks of
 the sparse depth, the working size, the linear prior), the outputs back at the frame's size with the measured points
 kept (:func:`onnx_outputs`), and both around an ONNX Runtime session (:class:`OnnxModel`). Overview:
@@ -9,10 +9,12 @@ import numpy as np
 
 from prjax.config import config_from_dict
 from prjax.data import units
+from prjax.data.io import working_size
 from prjax.errors import DataError, ExportError
 from prjax.export.files import ONNX_INSTALL, read_onnx_metadata
-from prjax.model import inference_outputs, planes_for, prior_dense_for, resize_inputs, resize_outputs, working_size
+from prjax.model import planes_for
 from prjax.paths import absolute
+from prjax.readout import inference_outputs, prior_dense_for, resize_inputs, resize_outputs
 
 __all__ = ["OnnxModel", "onnx_inputs", "onnx_outputs"]
 
@@ -50,9 +52,9 @@ def onnx_inputs(meta: dict, rgb, sparse) -> dict:
     """The host side of an ONNX export, before the graph (numpy, OpenCV, SciPy): frames ``rgb`` (B, H, W, 3)
     uint8 (0..255) or float in [0, 1] and ``sparse`` (B, H, W, 1) metres -> the graph's feeds (float RGB outside
     [0, 1], and sparse depth that fails predict's unit checks, are one DataError line). With
-    ``inference_max_side`` the frames go to the working size (:func:`prjax.model.resize_inputs`: RGB
+    ``inference_max_side`` the frames go to the working size (:func:`prjax.readout.resize_inputs`: RGB
     area-averaged, each point to the pixel it falls in); with ``prior_fill="linear"`` the ``prior`` input is the Delaunay linear interpolation of the
-    points (:func:`prjax.model.prior_dense_for`). The same steps as :func:`prjax.model.inference_fn`.
+    points (:func:`prjax.readout.prior_dense_for`). The same steps as :func:`prjax.readout.inference_fn`.
     A frame whose working size is not the graph's is refused (ValueError)."""
     rgb, sparse = _batched(rgb, sparse)
     h, w = rgb.shape[1:3]
@@ -74,9 +76,9 @@ def onnx_outputs(meta: dict, outputs, sparse) -> dict:
     """The host side after the graph: its outputs (a list in ``meta["outputs"]`` order, or a dict) as a dict at
     the frames' size. ``sparse``: the frames' sparse input (B, H, W[, 1]) metres, as given to :func:`onnx_inputs`
     (required: it sets the frame size, and a PR-Net's depth keeps the measured value at every point beyond the
-    model's range, as :func:`prjax.model.inference_outputs` does, the planes recomputed here from it with the
+    model's range, as :func:`prjax.readout.inference_outputs` does, the planes recomputed here from it with the
     exported config). When the graph ran at a working size the outputs are resized back (bilinear,
-    :func:`prjax.model.resize_outputs`)."""
+    :func:`prjax.readout.resize_outputs`)."""
     sp = np.asarray(sparse, np.float32)
     if sp.ndim not in (2, 3, 4):
         raise TypeError(f"onnx_outputs(meta, outputs, sparse) takes the frames' sparse input (B, H, W[, 1]) "
@@ -97,7 +99,7 @@ def onnx_outputs(meta: dict, outputs, sparse) -> dict:
 
 class OnnxModel:
     """A prjax .onnx file in ONNX Runtime with its host-side steps: ``model(rgb, sparse) -> dict`` of numpy
-    arrays at the frame's size (``depth`` metres, ``confidence``), as :func:`prjax.model.inference_fn` gives,
+    arrays at the frame's size (``depth`` metres, ``confidence``), as :func:`prjax.readout.inference_fn` gives,
     for frames (B, H, W, 3) / (B, H, W, 1) of any batch size B (or one frame without the batch axis).
 
     ``threads``: ONNX Runtime's intra-op threads (default: its own choice, all cores). The session runs without

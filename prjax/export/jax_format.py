@@ -17,8 +17,9 @@ import numpy as np
 from prjax.config import config_to_dict
 from prjax.errors import OutputError, UsageError
 from prjax.export.files import FORMAT, VERSION, check_out_file
-from prjax.model import INFERENCE_KEYS, forward, inference_outputs
+from prjax.model import forward
 from prjax.paths import absolute
+from prjax.readout import INFERENCE_KEYS, inference_outputs
 
 __all__ = ["ExportedModel", "export_checkpoint", "load_exported", "save_exported"]
 

@@ -13,11 +13,12 @@ import jax
 import jax.numpy as jnp
 
 from prjax.config import config_to_dict
+from prjax.data.io import working_size
 from prjax.errors import ExportError, OutputError, UsageError
 from prjax.export.files import (ONNX_FORMAT, ONNX_METADATA_KEY, ONNX_OPSET, ONNX_VERSION, _onnx_packages, _version,
                                 check_out_file)
 from prjax.export.flatten import _flat_jaxpr, _primitives
-from prjax.model import forward, working_size
+from prjax.model import forward
 
 __all__ = ["check_onnx_support", "export_onnx", "onnx_spec", "save_onnx"]
 

@@ -17,11 +17,11 @@ from prjax import viz
 from prjax.data.pipeline import Holdout
 from prjax.data.sparse import holdout_unscored
 from prjax.errors import Interrupted, OutputError, StopSignals, UsageError
-from prjax.model import inference_fn
 from prjax.paths import absolute, atomic_path
 from prjax.predict.frames import check_min_confidence, check_ply, load_user_frames, read_frame_intrinsics
 from prjax.predict.outdir import PNG_MARK, PREDICTIONS_FILE, check_out_dir, finished_earlier, output_names, write_json
 from prjax.predict.ply import depth_to_points, write_ply
+from prjax.readout import inference_fn
 
 __all__ = ["predict_frames"]
 

@@ -16,8 +16,8 @@ from prjax import evaluate as ev
 from prjax import metrics as metrics_lib
 from prjax.checkpoint import Checkpoint, load_checkpoint
 from prjax.errors import DataError, UsageError
-from prjax.model import inference_fn
 from prjax.paths import absolute
+from prjax.readout import inference_fn
 from prjax.robustness import protocols
 from prjax.robustness.calibration import calibration_frame, calibration_summary, sparsification_fractions
 from prjax.robustness.protocols import Frame, Sweep

@@ -11,7 +11,7 @@ import numpy as np
 
 from prjax import baselines as bl
 from prjax import viz
-from prjax.model import inference_fn
+from prjax.readout import inference_fn
 from prjax.study.variants import VARIANT_BY_KEY, VARIANTS
 from prjax.train import read_jsonl
 

@@ -11,7 +11,7 @@ import numpy as np
 from flax import serialization
 
 from prjax import checkpoint as ckpt_lib
-from prjax import model as model_lib
+from prjax import readout
 from prjax.config import run_config
 from prjax.data import pipeline
 from prjax.errors import DataError, OutputError
@@ -28,7 +28,7 @@ def _make_data(config, shard_index: int, shard_count: int):
     train_ds = pipeline.make_dataset(config.data, "train", config.seed)
     val_ds = pipeline.validation_split(config.data, config.seed)   # scans alone: --holdout's points
     # the host's linear prior, as at inference, from the input points (after any hold-out: wrapped outside it)
-    inputs = model_lib.host_inputs(config.model)
+    inputs = readout.host_inputs(config.model)
     if "prior" in inputs:
         flat = config.loss.get("flat_spread", 0.0)      # the training loss's pull to the prior (not validation's)
         spread = "spread" in inputs                     # the gate's input (model.gate_spread)

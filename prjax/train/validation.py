@@ -10,7 +10,7 @@ import numpy as np
 from jax.experimental import multihost_utils
 
 from prjax import metrics as metrics_lib
-from prjax import model as model_lib
+from prjax import readout
 from prjax.data import pipeline
 from prjax.train.task import Task
 
@@ -26,7 +26,7 @@ def evaluate(task: Task, placed_state, val_iter, num_batches: int, local_batch: 
     for _ in range(num_batches):
         host = next(it, None)
         padded, n_real = pipeline.pad_batch(host, local_batch, image_shape,
-                                            optional=model_lib.host_inputs(task.config.model))
+                                            optional=readout.host_inputs(task.config.model))
         per_image, extra = task.p_eval_step(placed_state, task.place_batch(padded))
         mask = np.zeros((local_batch,), bool)
         mask[:n_real] = True
