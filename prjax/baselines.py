@@ -258,13 +258,28 @@ def linear_fill(sparse) -> np.ndarray:
     Raises:
       ValueError: wrong rank, NaN/inf/negative values, or no valid point.
     """
+    return _linear_and_spread(sparse, spread=False)[0]
+
+
+def linear_fill_and_spread(sparse) -> tuple[np.ndarray, np.ndarray]:
+    """(:func:`linear_fill`, :func:`triangle_spread`) of ``sparse`` from one Delaunay triangulation of its points
+    (the multi-size read-out needs both at the frame's size): the same arrays as the two calls, one
+    triangulation fewer."""
+    return _linear_and_spread(sparse, spread=True)
+
+
+def _linear_and_spread(sparse, spread: bool):
+    """(linear fill, triangle spread or None) of ``sparse``, sharing the triangulation."""
     d = _check_sparse(sparse)
     out = nearest_fill(d)[..., 0]
+    sp = np.full(d.shape, np.inf, np.float32) if spread else None
     v, u = np.nonzero(d > 0)
     if v.size < 3:
-        return out[..., None]
+        return out[..., None], None if sp is None else sp[..., None]
     with _ONE_BLAS_THREAD.limit(limits=1, user_api="blas"):
-        return _linear_inside(d, out, v, u)
+        tri = _delaunay(v, u)
+        lin = _linear_inside(d, out, v, u, tri)
+        return lin, None if sp is None else _spread_inside(d, sp, v, u, tri)
 
 
 def _delaunay(v, u):
@@ -276,9 +291,9 @@ def _delaunay(v, u):
         return None
 
 
-def _linear_inside(d, out, v, u) -> np.ndarray:
-    """:func:`linear_fill` inside the convex hull of the points (``out`` holds the nearest fill)."""
-    tri = _delaunay(v, u)
+def _linear_inside(d, out, v, u, tri) -> np.ndarray:
+    """:func:`linear_fill` inside the convex hull of the points (``out`` holds the nearest fill; ``tri``: their
+    triangulation, :func:`_delaunay`)."""
     if tri is None:
         return out[..., None]
     gy, gx = np.mgrid[0:d.shape[0], 0:d.shape[1]]
@@ -309,13 +324,17 @@ def triangle_spread(sparse) -> np.ndarray:
     if v.size < 3:
         return out[..., None]
     with _ONE_BLAS_THREAD.limit(limits=1, user_api="blas"):
-        tri = _delaunay(v, u)
-        if tri is None:
-            return out[..., None]
-        corners = d[v, u][tri.simplices]
-        rel = (corners.max(axis=1) - corners.min(axis=1)) / corners.min(axis=1)
-        gy, gx = np.mgrid[0:d.shape[0], 0:d.shape[1]]
-        s = tri.find_simplex(np.stack([gx.ravel(), gy.ravel()], axis=1).astype(np.float64)).reshape(d.shape)
+        return _spread_inside(d, out, v, u, _delaunay(v, u))
+
+
+def _spread_inside(d, out, v, u, tri) -> np.ndarray:
+    """:func:`triangle_spread` inside the convex hull of the points (``out``: inf; ``tri``: their triangulation)."""
+    if tri is None:
+        return out[..., None]
+    corners = d[v, u][tri.simplices]
+    rel = (corners.max(axis=1) - corners.min(axis=1)) / corners.min(axis=1)
+    gy, gx = np.mgrid[0:d.shape[0], 0:d.shape[1]]
+    s = tri.find_simplex(np.stack([gx.ravel(), gy.ravel()], axis=1).astype(np.float64)).reshape(d.shape)
     inside = s >= 0
     out[inside] = rel[s[inside]]
     return out[..., None]
@@ -328,7 +347,12 @@ def flat_weight(sparse, flat: float) -> np.ndarray:
     ``model.inference_flat_spread`` and the training depth of ``loss.flat_spread``. (H, W, 1) float32 in [0, 1]."""
     if not flat:
         return np.ones(np.shape(sparse)[:2] + (1,), np.float32)
-    return np.minimum(1.0, triangle_spread(sparse) / np.float32(flat)).astype(np.float32)
+    return flat_weight_of(triangle_spread(sparse), flat)
+
+
+def flat_weight_of(spread, flat: float) -> np.ndarray:
+    """:func:`flat_weight` from the spread (:func:`triangle_spread`) of the points, ``flat`` > 0."""
+    return np.minimum(1.0, spread / np.float32(flat)).astype(np.float32)
 
 
 SPREAD_FEATURE_SCALE = 0.2    # the spread at which model.gate_spread's input is 1/2 (O36's pull: 0.2)

@@ -17,8 +17,9 @@ forward pass (:func:`prjax.model.forward`) once per input shape; everything arou
 """
 from __future__ import annotations
 
+import dataclasses
 import functools
-from typing import Callable, Sequence
+from typing import Any, Callable, Sequence
 
 import cv2
 import jax
@@ -26,7 +27,7 @@ import ml_collections
 import numpy as np
 
 from prjax import depth as depth_lib
-from prjax.baselines import flat_weight, linear_fill, spread_feature
+from prjax.baselines import flat_weight, flat_weight_of, linear_fill, linear_fill_and_spread, spread_feature
 from prjax.data.io import resize_points, working_size
 from prjax.errors import ConfigError
 from prjax.model import build_model, forward
@@ -104,7 +105,11 @@ def inference_outputs(out: dict, sparse, keys: Sequence[str]) -> dict:
 
 
 @functools.lru_cache(maxsize=None)
-def _inference_fn(model_config: ml_collections.FrozenConfigDict, keys: tuple) -> Callable:
+def network_fn(model_config: ml_collections.FrozenConfigDict, keys: tuple) -> Callable:
+    """The compiled network pass of ``model_config`` (one per config and keys, cached; compiled once per input
+    shape and ``keep``): ``f(variables, rgb, sparse, prior_dense=None, prior_spread=None, keep=True)``, the outputs
+    ``keys`` (+ ``planes``) of :func:`prjax.model.forward`, with ``keep`` the measured points kept
+    (:func:`inference_outputs`)."""
     model = build_model(model_config)
 
     @functools.partial(jax.jit, static_argnames="keep")
@@ -114,45 +119,116 @@ def _inference_fn(model_config: ml_collections.FrozenConfigDict, keys: tuple) ->
             return inference_outputs(out, sparse, keys)
         return {k: out[k] for k in keys + ("planes",) if k in out}
 
-    inputs = host_inputs(model_config)
-    linear, gate_spread = "prior" in inputs, "spread" in inputs
-    max_side = int(model_config.get("inference_max_side", 0) or 0)
-    scales, flat = multiscale_settings(model_config)
-    if not linear and not max_side and not scales and not flat:
-        return infer
+    return infer
 
-    def spread_for(sparse):
-        return prior_spread_for(sparse) if gate_spread else None
 
-    def at_size(variables, rgb, sparse, size, keep, prior=None):
-        """The network at working ``size`` (its prior there: ``prior``, if given, at the frame's size), the outputs
-        back at the frame's size."""
+@dataclasses.dataclass
+class NetworkPass:
+    """One pass of the network in a read-out: its inputs at working ``size`` and how its outputs come back:
+    ``back`` None (at the frame's size already), ``"all"`` (every output resized to the frame) or ``"depth"``
+    (only the depth: the other sizes of the multi-size read-out)."""
+    size: tuple
+    rgb: Any
+    sparse: Any
+    prior: Any = None
+    spread: Any = None
+    keep: bool = True
+    back: str | None = None
+
+
+@dataclasses.dataclass
+class Prepared:
+    """The host's work on one batch before the network (:meth:`ReadOut.prepare`): the frame's size and points,
+    the inputs of every network pass (the working size first), and for the multi-size read-out the linear fill
+    at the frame's size and the flat weights (None where off)."""
+    frame_size: tuple
+    sparse: Any
+    passes: list
+    multiscale: bool = False
+    linear: Any = None
+    weights: Any = None
+
+
+class ReadOut:
+    """The read-out of ``model_config`` in three steps, so that a pipeline can do the host's work of one frame
+    while the network runs on another (:mod:`prjax.predict.run`): :meth:`prepare` (host: the working sizes, the
+    resized inputs, the linear prior fills, the flat weights), :meth:`network` (the compiled passes, dispatched
+    without waiting) and :meth:`finish` (host: outputs back at the frame's size, the multi-size mean and blend,
+    the measured points kept). ``readout(variables, rgb, sparse)`` is the three in a row: the function
+    :func:`inference_fn` returns for a config with inference-time settings."""
+
+    def __init__(self, model_config: ml_collections.FrozenConfigDict, keys: tuple):
+        self.keys, self.infer = keys, network_fn(model_config, keys)
+        inputs = host_inputs(model_config)
+        self.linear, self.gate_spread = "prior" in inputs, "spread" in inputs
+        self.max_side = int(model_config.get("inference_max_side", 0) or 0)
+        self.scales, self.flat = multiscale_settings(model_config)
+        self.host = bool(self.linear or self.max_side or self.scales or self.flat)
+
+    def _pass(self, rgb, sparse, size, keep, back, prior=None) -> NetworkPass:
+        """The network's inputs at working ``size`` (its prior there: ``prior``, if given, at the frame's size)."""
         if size == tuple(np.shape(rgb)[1:3]):
-            if linear and prior is None:
+            if self.linear and prior is None:
                 prior = prior_dense_for(sparse)
-            return infer(variables, rgb, sparse, prior if linear else None, spread_for(sparse), keep=keep)
+            return NetworkPass(size, rgb, sparse, prior if self.linear else None, self._spread(sparse), keep)
         small_rgb, small_sparse = resize_inputs(rgb, sparse, size)
-        return resize_outputs(infer(variables, small_rgb, small_sparse, prior_dense_for(small_sparse) if linear
-                                    else None, spread_for(small_sparse), keep=False), np.shape(rgb)[1:3])
+        return NetworkPass(size, small_rgb, small_sparse, prior_dense_for(small_sparse) if self.linear else None,
+                           self._spread(small_sparse), False, back)
 
-    def infer_host(variables, rgb, sparse):
+    def _spread(self, sparse):
+        return prior_spread_for(sparse) if self.gate_spread else None
+
+    def prepare(self, rgb, sparse) -> Prepared:
+        """Everything the host computes before the network, for a batch (B, H, W, 3) / (B, H, W, 1)."""
         h, w = np.shape(rgb)[1:3]
-        gh, gw = working_size(h, w, max_side)
-        if (not scales and not flat) or "depth" not in keys:
-            out = at_size(variables, rgb, sparse, (gh, gw), keep=True)
-            if (gh, gw) == (h, w):
-                return out
-        else:
-            # one linear fill at the frame's size for the prior (when the network runs there) and the blend
-            lin = prior_dense_for(sparse) if flat or (linear and (gh, gw) == (h, w)) else None
-            out = {k: np.asarray(v) for k, v in at_size(variables, rgb, sparse, (gh, gw), False, lin).items()}
-            out["depth"] = multiscale_depth(out["depth"], [
-                at_size(variables, rgb, sparse, (max(4, round(gh * f)), max(4, round(gw * f))), keep=False)["depth"]
-                for f in scales], sparse, flat, lin)
-        # the measured points beyond the range at the frame's own pixels (not smeared by the resize)
-        return {k: np.asarray(v) for k, v in inference_outputs(out, sparse, keys).items()}
+        if not self.host:
+            return Prepared((h, w), sparse, [NetworkPass((h, w), rgb, sparse)])
+        gh, gw = working_size(h, w, self.max_side)
+        if (not self.scales and not self.flat) or "depth" not in self.keys:
+            return Prepared((h, w), sparse, [self._pass(rgb, sparse, (gh, gw), True, "all")])
+        # one linear fill at the frame's size for the prior (when the network runs there) and the blend, whose
+        # flat weights come from the same triangulation
+        lin, weights = (prior_dense_and_flat_weights(sparse, self.flat) if self.flat else
+                        (prior_dense_for(sparse) if self.linear and (gh, gw) == (h, w) else None, None))
+        passes = [self._pass(rgb, sparse, (gh, gw), False, "all", lin)] + [
+            self._pass(rgb, sparse, (max(4, round(gh * f)), max(4, round(gw * f))), False, "depth")
+            for f in self.scales]
+        return Prepared((h, w), sparse, passes, True, lin, weights)
 
-    return infer_host
+    def network(self, variables, prep: Prepared) -> list:
+        """The network's outputs of every pass of ``prep`` (device arrays, dispatched: not waited for)."""
+        return [self.infer(variables, p.rgb, p.sparse, p.prior, p.spread, keep=p.keep) for p in prep.passes]
+
+    def finish(self, prep: Prepared, outs: list) -> dict:
+        """The outputs at the frame's size from the network's (:meth:`network`) and the host's (:meth:`prepare`)."""
+        back = [out if p.back is None else resize_outputs(out if p.back == "all" else {"depth": out["depth"]},
+                                                          prep.frame_size)
+                for p, out in zip(prep.passes, outs)]
+        if not prep.multiscale:
+            if prep.passes[0].back is None:
+                return back[0]
+            out = back[0]
+        else:
+            out = {k: np.asarray(v) for k, v in back[0].items()}
+            out["depth"] = multiscale_depth(out["depth"], [b["depth"] for b in back[1:]], prep.sparse, self.flat,
+                                            prep.linear, prep.weights)
+        # the measured points beyond the range at the frame's own pixels (not smeared by the resize)
+        return {k: np.asarray(v) for k, v in inference_outputs(out, prep.sparse, self.keys).items()}
+
+    def __call__(self, variables, rgb, sparse) -> dict:
+        prep = self.prepare(rgb, sparse)
+        return self.finish(prep, self.network(variables, prep))
+
+
+@functools.lru_cache(maxsize=None)
+def read_out(model_config: ml_collections.FrozenConfigDict, keys: tuple) -> ReadOut:
+    """The :class:`ReadOut` of ``model_config`` (cached per config and keys; its network is :func:`network_fn`'s)."""
+    return ReadOut(model_config, keys)
+
+
+def _inference_fn(model_config: ml_collections.FrozenConfigDict, keys: tuple) -> Callable:
+    ro = read_out(model_config, keys)
+    return ro if ro.host else ro.infer
 
 
 def multiscale_settings(model_config) -> tuple[tuple[float, ...], float]:
@@ -180,13 +256,35 @@ def single_size(model_config) -> ml_collections.ConfigDict:
     return mc
 
 
-def multiscale_depth(depth, extra, sparse, flat: float, linear=None) -> np.ndarray:
+def flat_weights(sparse, flat: float) -> list:
+    """:func:`prjax.baselines.flat_weight` of each sample of ``sparse`` (B, H, W, 1) (None for a sample without
+    points): the weights of :func:`multiscale_depth`'s blend."""
+    return [flat_weight(s, flat) if (s > 0).any() else None for s in np.asarray(sparse, np.float32)]
+
+
+def prior_dense_and_flat_weights(sparse, flat: float) -> tuple[np.ndarray, list]:
+    """(:func:`prior_dense_for`, :func:`flat_weights`) of ``sparse`` (B, H, W, 1), ``flat`` > 0, from one Delaunay
+    triangulation per sample (:func:`prjax.baselines.linear_fill_and_spread`): the same arrays as the two calls."""
+    lins, weights = [], []
+    for s in np.asarray(sparse, np.float32):
+        if (s > 0).any():
+            lin, spread = linear_fill_and_spread(s)
+            lins.append(lin)
+            weights.append(flat_weight_of(spread, flat))
+        else:
+            lins.append(np.full_like(s, 0.0))
+            weights.append(None)
+    return np.stack(lins).astype(np.float32), weights
+
+
+def multiscale_depth(depth, extra, sparse, flat: float, linear=None, weights=None) -> np.ndarray:
     """The inference-time read-out of ``model.inference_scales`` / ``inference_flat_spread`` (RESEARCH.md O36):
     the mean of the network's ``depth`` (B, H, W, 1) at the working size and its depths at the other scales
     (``extra``, each resized back to (H, W)); with ``flat`` > 0, pulled towards the linear interpolation of the
     points where their Delaunay triangle is flat: ``linear + min(1, spread / flat) (mean - linear)``
     (:func:`prjax.baselines.triangle_spread`; outside the points' hull the mean is kept). ``linear``: that
-    interpolation (B, H, W, 1) if already computed (:func:`prior_dense_for`)."""
+    interpolation (B, H, W, 1) if already computed (:func:`prior_dense_for`); ``weights``: the blend's weights
+    if already computed (:func:`flat_weights`)."""
     mean = np.mean([np.asarray(depth, np.float32)] + [np.asarray(d, np.float32) for d in extra], axis=0)
     if not flat:
         return mean
@@ -194,7 +292,7 @@ def multiscale_depth(depth, extra, sparse, flat: float, linear=None) -> np.ndarr
     for i, s in enumerate(sp):
         if (s > 0).any():
             lin = linear_fill(s) if linear is None else np.asarray(linear[i], np.float32)
-            w = flat_weight(s, flat)
+            w = flat_weight(s, flat) if weights is None else weights[i]
             mean[i] = lin + w * (mean[i] - lin)
     return mean
 

@@ -294,3 +294,23 @@ def test_linear_fill_runs_its_lapack_calls_on_one_thread(monkeypatch):
     with threadpoolctl.threadpool_limits(limits=2, user_api="blas"):
         baselines.linear_fill(s)
     assert seen and all(n == 1 for n in seen[0])
+
+
+@pytest.mark.parametrize("n", [0, 1, 2, 3, 40, 400])
+def test_linear_fill_and_spread_is_the_two_calls(n):
+    """One triangulation for both (the read-out's flat blend): the same arrays as linear_fill and triangle_spread,
+    for too few points, collinear points (n = 3 on one row) and scattered ones."""
+    rng = np.random.default_rng(n)
+    d = np.zeros((30, 40, 1), np.float32)
+    if n == 3:
+        d[10, [3, 17, 30], 0] = (2.0, 3.0, 4.0)
+    elif n:
+        d[rng.integers(0, 30, n), rng.integers(0, 40, n), 0] = rng.uniform(1.0, 20.0, n)
+    if n == 0:
+        with pytest.raises(ValueError):
+            baselines.linear_fill_and_spread(d)
+        return
+    lin, spread = baselines.linear_fill_and_spread(d)
+    np.testing.assert_array_equal(lin, baselines.linear_fill(d))
+    np.testing.assert_array_equal(spread, baselines.triangle_spread(d))
+    assert lin.dtype == baselines.linear_fill(d).dtype and spread.dtype == np.float32
