@@ -14,12 +14,13 @@ import subprocess
 import sys
 
 import cv2
+import jax
 import numpy as np
 import pytest
 
 from conftest import call_main
 
-from prjax import predict
+from prjax import predict, readout
 from prjax.data.io import read_depth_png
 from prjax.errors import UsageError
 from prjax.predict import run as predict_run
@@ -158,18 +159,13 @@ def small_frame(tmp_path):
 
 
 def test_nonpositive_depth_is_reported(tiny_workdir, small_frame, tmp_path, capsys, monkeypatch):
-    real_fn = predict_run.inference_fn
-
-    def shifted_fn(model_config):            # the network, with its top row read out 1 km too close
-        fn = real_fn(model_config)
-
-        def f(variables, rgb, sparse):
-            res = dict(fn(variables, rgb, sparse))
-            res["depth"] = res["depth"].at[:, 0].add(-1000.0)
+    class Shifted(readout.ReadOut):          # the network, with its top row read out 1 km too close
+        def finish(self, prep, outs):
+            res = dict(super().finish(prep, outs))
+            res["depth"] = jax.numpy.asarray(res["depth"]).at[:, 0].add(-1000.0)
             return res
-        return f
 
-    monkeypatch.setattr(predict_run, "inference_fn", shifted_fn)
+    monkeypatch.setattr(predict_run, "read_out", Shifted)
     out = tmp_path / "o"
     code, stdout, err = run_main(["--checkpoint", tiny_workdir, "--rgb", small_frame / "rgb.png",
                                   "--sparse", small_frame / "sparse.png", "--out", out], capsys)
@@ -662,3 +658,35 @@ def test_write_text_atomic_leaves_no_temporary_on_failure(tmp_path, monkeypatch)
         write_text_atomic(target, "{}")
     monkeypatch.undo()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["predictions.json"] and target.read_text() == "earlier"
+
+
+def test_the_pipelined_prediction_writes_the_same_files_as_the_sequential_one(tiny_workdir, tmp_path):
+    """Issue 51: frame i+1 read and its read-out's host work done in a background thread while the network runs
+    on frame i (the default) gives byte-identical files and the same records as predicting frame after frame;
+    with the multi-size read-out (resizes, linear fills, flat weights on the host) and two frame sizes."""
+    from prjax.checkpoint import load_for_inference
+
+    root = tmp_path / "in"
+    rng = np.random.default_rng(0)
+    for i in range(5):
+        h, w = (32, 48) if i % 2 else (40, 56)
+        write_rgb(root / "rgb" / f"f{i}.png", rng.uniform(0, 1, (h, w, 3)).astype(np.float32))
+        sp = np.zeros((h, w), np.float32)
+        m = rng.random((h, w)) < 0.15
+        sp[m] = rng.uniform(1.0, 8.0, int(m.sum()))
+        write_png16(root / "sparse" / f"f{i}.png", sp)
+    ck = load_for_inference(tiny_workdir, None, ["model.inference_scales=(0.5,)", "model.inference_flat_spread=0.3"])
+    frames = predict.match_frames(root / "rgb", root / "sparse")
+    recs = {p: predict.predict_frames(ck, frames, tmp_path / str(p), verbose=False, pipeline=p) for p in (True, False)}
+    names = sorted(f.name for f in (tmp_path / "True").iterdir())
+    assert names == sorted(f.name for f in (tmp_path / "False").iterdir()) and len(names) == 5 * 3 + 1
+    for n in names:
+        if n != "predictions.json":
+            assert (tmp_path / "True" / n).read_bytes() == (tmp_path / "False" / n).read_bytes(), n
+    timing = ("seconds", "read_seconds")
+    assert [{k: v for k, v in r.items() if k not in timing} for r in recs[True]] == [
+        {k: v for k, v in r.items() if k not in timing} for r in recs[False]]
+    # the files are the read-out's: the depth of each frame is what the read-out gives on it alone
+    s = predict.load_user_frame(*frames[3])
+    ref = readout.inference_fn(ck.config.model)(ck.variables, s["rgb"][None], s["sparse"][None])["depth"][0, ..., 0]
+    np.testing.assert_array_equal(np.load(tmp_path / "True" / "f3.npy"), ref)

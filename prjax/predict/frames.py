@@ -17,8 +17,8 @@ from prjax.data.io import IMAGE_EXTS, read_intrinsics_txt
 from prjax.errors import DataError, UsageError
 from prjax.paths import absolute, not_found
 
-__all__ = ["check_depth_scale", "check_min_confidence", "check_ply", "load_user_frame", "load_user_frames",
-           "match_frames", "read_frame_intrinsics"]
+__all__ = ["check_depth_scale", "check_min_confidence", "check_ply", "check_user_frames", "load_user_frame",
+           "load_user_frames", "match_frames", "read_frame_intrinsics"]
 
 
 def _list(folder: pathlib.Path, exts) -> list[pathlib.Path]:
@@ -90,10 +90,22 @@ def load_user_frame(rgb_path, sparse_path, gt_path=None, depth_scale: float = 25
 def load_user_frames(frames, depth_scale: float = 256.0) -> tuple[list[dict], list[dict]]:
     """(samples, stats) of every frame, checked; prints to stderr one ``warning:`` line for frames that
     look like millimetres read with a smaller scale and one for NaN / inf read as "no measurement"."""
-    samples, stats = [], []
+    samples: list[dict] = []
+    return samples, _read_frames(frames, depth_scale, samples.append)
+
+
+def check_user_frames(frames, depth_scale: float = 256.0) -> list[dict]:
+    """The stats of every frame, read and checked as :func:`load_user_frames` does (the same ``warning:``
+    lines), without keeping the frames: memory stays one frame's, however many frames there are."""
+    return _read_frames(frames, depth_scale, lambda s: None)
+
+
+def _read_frames(frames, depth_scale: float, keep) -> list[dict]:
+    """Read and check every frame (``keep(sample)`` each), warn once per kind of problem; their stats."""
+    stats = []
     for r, s_path, g in frames:
         st: dict = {}
-        samples.append(load_user_frame(r, s_path, g, depth_scale, stats=st))
+        keep(load_user_frame(r, s_path, g, depth_scale, stats=st))
         stats.append(st)
     units.warn_units([st["units"] for st in stats], depth_scale)
     bad = [(pathlib.Path(f[1]).name, st["sparse_nonfinite"]) for f, st in zip(frames, stats) if st["sparse_nonfinite"]]
@@ -106,7 +118,7 @@ def load_user_frames(frames, depth_scale: float = 256.0) -> tuple[list[dict], li
         if bad_gt:
             parts.append(f"{bad_gt} NaN/inf pixel(s) in the ground truth")
         print(f"warning: {' and '.join(parts)}, read as 0 (no measurement)", file=sys.stderr, flush=True)
-    return samples, stats
+    return stats
 
 
 def check_min_confidence(min_confidence, ck=None) -> float | None:

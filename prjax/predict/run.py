@@ -2,6 +2,7 @@
 recorded in ``predictions.json`` as it goes (so that an interrupted run can continue)."""
 from __future__ import annotations
 
+import concurrent.futures
 import contextlib
 import pathlib
 import signal
@@ -9,6 +10,7 @@ import sys
 import time
 
 import jax
+import ml_collections
 import numpy as np
 
 from prjax import baselines as bl
@@ -18,19 +20,21 @@ from prjax.data.pipeline import Holdout
 from prjax.data.sparse import holdout_unscored
 from prjax.errors import Interrupted, OutputError, StopSignals, UsageError
 from prjax.paths import absolute, atomic_path
-from prjax.predict.frames import check_min_confidence, check_ply, load_user_frames, read_frame_intrinsics
+from prjax.predict.frames import (check_min_confidence, check_ply, check_user_frames, load_user_frame,
+                                  read_frame_intrinsics)
 from prjax.predict.outdir import PNG_MARK, PREDICTIONS_FILE, check_out_dir, finished_earlier, output_names, write_json
 from prjax.predict.ply import depth_to_points, write_ply
-from prjax.readout import inference_fn
+from prjax.readout import INFERENCE_KEYS, read_out
 
 __all__ = ["predict_frames"]
 
-_WARM: dict[int, set] = {}   # frame sizes each cached inference function has been compiled for
+_WARM: dict[int, set] = {}   # frame sizes each cached read-out has been compiled for
 
 
 def predict_frames(ck, frames, out_dir, *, depth_scale: float = 256.0, kitti_submission: bool = False,
                    panels: bool = True, min_confidence: float | None = None, overwrite: bool = False,
-                   holdout: float = 0.0, verbose: bool = True, ply: bool = False, intrinsics=None) -> list[dict]:
+                   holdout: float = 0.0, verbose: bool = True, ply: bool = False, intrinsics=None,
+                   pipeline: bool = True) -> list[dict]:
     """Run the network of ``ck`` (a :class:`prjax.checkpoint.Checkpoint`) on path triples, write the outputs.
 
     Every frame is read and checked before the first prediction, and the output folder too
@@ -42,6 +46,11 @@ def predict_frames(ck, frames, out_dir, *, depth_scale: float = 256.0, kitti_sub
     ``--holdout``), for sparse data without ground truth. ``ply``: a coloured point cloud ``<name>.ply`` per
     frame (:mod:`prjax.predict.ply`) with K from ``intrinsics`` (:func:`read_frame_intrinsics`), pixels under
     ``min_confidence`` left out.
+
+    ``pipeline`` (the default): frame i+1 is read again and its read-out's host work done
+    (:meth:`prjax.readout.ReadOut.prepare`: the linear fills, the resizes, the flat weights) in a background
+    thread while the network runs on frame i; the same files as ``pipeline=False``, which does it in turn.
+    Only the frame being predicted and the next are in memory, however many frames there are.
     """
     say = print if verbose else (lambda *a, **k: None)
     check_ply(ply, intrinsics, kitti_submission)
@@ -54,7 +63,7 @@ def predict_frames(ck, frames, out_dir, *, depth_scale: float = 256.0, kitti_sub
     names = _frame_names(outputs)
     earlier = check_out_dir(frames, out, kitti_submission=kitti_submission, panels=panels, overwrite=overwrite,
                             ply=ply)
-    samples, stats = _load_frames(frames, depth_scale, holdout)
+    stats, read = _check_frames(frames, depth_scale, holdout)
     ks = read_frame_intrinsics(intrinsics, frames) if ply else [None] * len(frames)
     head = {"checkpoint": str(ck.path), "step": ck.step, "depth_png_scale": 256.0, "min_confidence": min_confidence,
             "depth_scale": float(depth_scale), "holdout": float(holdout) or None,
@@ -62,15 +71,23 @@ def predict_frames(ck, frames, out_dir, *, depth_scale: float = 256.0, kitti_sub
     done = {} if kitti_submission else finished_earlier(out, head, frames, names, outputs, say)
     listing = _Listing(out, head, kitti_submission, records=[done[n] for n in names if n in done],
                        written=set(earlier) | {f for fs, n in zip(outputs, names) if n in done for f in fs})
-    fn = inference_fn(ck.config.model)
+    ro = read_out(ml_collections.FrozenConfigDict(ck.config.model), INFERENCE_KEYS)
     options = dict(is_pr=ck.name == "prnet", kitti_submission=kitti_submission, panels=panels,
                    min_confidence=min_confidence, holdout=holdout, say=say)
 
-    def predict(i):
-        return _predict_frame(ck, fn, _WARM.setdefault(id(fn), set()), frames[i], samples[i], stats[i], names[i],
+    def prepare(i):          # the host's work before the network (in the background thread when pipelined)
+        t0 = time.perf_counter()
+        s = read(i)
+        t1 = time.perf_counter()
+        prep = ro.prepare(s["rgb"][None], s["sparse"][None])
+        return s, prep, time.perf_counter() - t1, t1 - t0
+
+    def predict(i, prepared):
+        return _predict_frame(ck, ro, _WARM.setdefault(id(ro), set()), frames[i], prepared, stats[i], names[i],
                               out, listing.written.add, K=ks[i], **options)
 
-    stopped = _predict_all(listing, [i for i, n in enumerate(names) if n not in done], outputs, names, predict)
+    todo = [i for i, n in enumerate(names) if n not in done]
+    stopped = _predict_all(listing, outputs, names, predict, _prefetched(todo, prepare, pipeline))
     if stopped is not None:
         n_rec = len(listing.records)
         where = (f"{PREDICTIONS_FILE} in {out} lists the {n_rec} frame(s) written; run the same command to "
@@ -91,17 +108,39 @@ def _frame_names(outputs) -> list[str]:
     return names
 
 
-def _load_frames(frames, depth_scale: float, holdout: float) -> tuple[list[dict], list[dict]]:
-    """(samples, stats) of every frame, checked; with ``holdout`` the held-out points are their ground truth."""
+def _check_frames(frames, depth_scale: float, holdout: float):
+    """(stats of every frame, ``read(i)`` -> frame i's sample): every frame read and checked here, before any
+    prediction, and read again by ``read`` when it is predicted (so that memory holds one frame, not all); with
+    ``holdout`` the held-out points are its ground truth."""
     held = None
     if holdout:
         held = Holdout(None, holdout)
         if any(g is not None for _, _, g in frames):
             raise UsageError("--holdout scores on held-out sparse points instead of the ground truth: drop --gt")
-    samples, stats = load_user_frames(frames, depth_scale)
-    if held is not None:
-        samples = [held.apply(s, i) for i, s in enumerate(samples)]
-    return samples, stats
+    stats = check_user_frames(frames, depth_scale)
+
+    def read(i: int) -> dict:
+        s = load_user_frame(*frames[i], depth_scale)
+        return s if held is None else held.apply(s, i)
+    return stats, read
+
+
+def _prefetched(todo, prepare, pipeline: bool):
+    """``(i, prepare(i))`` for each frame ``i`` of ``todo`` in turn; with ``pipeline``, ``prepare`` of the next frame
+    runs in a background thread while the caller works on this one. Closing the generator (a stopped run)
+    cancels what was not begun and waits for what was."""
+    if not pipeline:
+        for i in todo:
+            yield i, prepare(i)
+        return
+    pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="prjax-predict-prefetch")
+    try:
+        nxt = pool.submit(prepare, todo[0]) if todo else None
+        for k, i in enumerate(todo):
+            cur, nxt = nxt, pool.submit(prepare, todo[k + 1]) if k + 1 < len(todo) else None
+            yield i, cur.result()
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
 
 
 class _Listing:
@@ -121,23 +160,24 @@ class _Listing:
                                                      "files": sorted(self.written | set(pending))})
 
 
-def _predict_all(listing: _Listing, todo, outputs, names, predict) -> int | None:
-    """Predict the frames ``todo`` (``predict(i)`` -> record) under :class:`StopSignals`; returns the signal
-    that stopped the run between two frames, or None. predictions.json says what was written, whatever
-    happens (a second signal, a failed write)."""
+def _predict_all(listing: _Listing, outputs, names, predict, prepared) -> int | None:
+    """Predict the frames ``prepared`` yields (``(i, its host work)`` each in turn; ``predict(i, host work)`` ->
+    record) under :class:`StopSignals`; returns the signal that stopped the run between two
+    frames, or None. predictions.json says what was written, whatever happens (a second signal, a failed
+    write)."""
     stopped = None
     try:
         try:
             listing.out.mkdir(parents=True, exist_ok=True)
-            with StopSignals() as stop:        # SIGINT / SIGTERM: finish the frame, record, stop
-                for i in todo:
+            with StopSignals() as stop, contextlib.closing(prepared):   # SIGINT / SIGTERM: finish the frame,
+                for i, pre in prepared:                                      # record, stop
                     if stop.signum is not None:
                         stopped = stop.signum
                         break
                     # this frame's files are listed before the first is written (a SIGKILL leaves them
                     # listed: see check_out_dir); its record once all are written
                     listing.write(pending=outputs[i])
-                    listing.records.append(predict(i))
+                    listing.records.append(predict(i, pre))
             listing.records.sort(key=lambda r: names.index(r["name"]))
             listing.write(complete=stopped is None)
         except BaseException:      # a second signal, a failed write: predictions.json says what was written
@@ -149,14 +189,16 @@ def _predict_all(listing: _Listing, todo, outputs, names, predict) -> int | None
     return stopped
 
 
-def _predict_frame(ck, fn, seen, frame, s, st, name, out, begin, *, is_pr, kitti_submission, panels,
+def _predict_frame(ck, ro, seen, frame, prepared, st, name, out, begin, *, is_pr, kitti_submission, panels,
                    min_confidence, holdout, say, K=None) -> dict:
-    """Predict one frame, write its files (``begin(file name)`` before each) and return its record."""
+    """Predict one frame (``prepared``: its sample, its read-out's host work and their seconds), write its files
+    (``begin(file name)`` before each) and return its record."""
     rgb_path, sp_path, gt_path = frame
-    res, depth, dt = _run_network(ck, fn, seen, s, rgb_path, say)
+    s, prep, prep_s, read_s = prepared
+    res, depth, dt = _run_network(ck, ro, seen, prep, rgb_path, say)
     shape = tuple(s["rgb"].shape[:2])
     rec = {"name": name, "rgb": str(rgb_path), "sparse": str(sp_path), "height": shape[0], "width": shape[1],
-           "seconds": dt, "sparse_points": int((s["sparse"] > 0).sum()),
+           "seconds": dt + prep_s, "read_seconds": read_s, "sparse_points": int((s["sparse"] > 0).sum()),
            "sparse_nonfinite": st["sparse_nonfinite"],
            "depth_min": float(depth.min()), "depth_max": float(depth.max())}
     if gt_path is not None:
@@ -197,19 +239,18 @@ def _predict_frame(ck, fn, seen, frame, s, st, name, out, begin, *, is_pr, kitti
     return rec
 
 
-def _run_network(ck, fn, seen: set, s: dict, rgb_path, say):
-    """(outputs, depth (H, W) float32 m, seconds) of the network on one frame; the first call at a frame
-    size compiles (timed apart, so that the seconds are the prediction's)."""
-    rgb = jax.numpy.asarray(s["rgb"][None])
-    sparse = jax.numpy.asarray(s["sparse"][None])
-    shape = tuple(s["rgb"].shape[:2])
+def _run_network(ck, ro, seen: set, prep, rgb_path, say):
+    """(outputs, depth (H, W) float32 m, seconds) of the network and the rest of the read-out on one frame
+    (``prep``: :meth:`prjax.readout.ReadOut.prepare`'s); the first call at a frame size compiles each pass
+    (timed apart, so that the seconds are the prediction's)."""
+    shape = tuple(prep.frame_size)
     if shape not in seen:
         t0 = time.perf_counter()
-        jax.block_until_ready(fn(ck.variables, rgb, sparse))
+        jax.block_until_ready(ro.network(ck.variables, prep))
         say(f"compiled for {shape[1]}x{shape[0]} (WxH) in {time.perf_counter() - t0:.1f} s")
         seen.add(shape)
     t0 = time.perf_counter()
-    res = jax.block_until_ready(fn(ck.variables, rgb, sparse))
+    res = jax.block_until_ready(ro.finish(prep, ro.network(ck.variables, prep)))
     dt = time.perf_counter() - t0
     depth = np.asarray(res["depth"][0, ..., 0], np.float32)
     depth_lib.check_finite(depth, str(rgb_path))
