@@ -256,15 +256,10 @@ def single_size(model_config) -> ml_collections.ConfigDict:
     return mc
 
 
-def flat_weights(sparse, flat: float) -> list:
-    """:func:`prjax.baselines.flat_weight` of each sample of ``sparse`` (B, H, W, 1) (None for a sample without
-    points): the weights of :func:`multiscale_depth`'s blend."""
-    return [flat_weight(s, flat) if (s > 0).any() else None for s in np.asarray(sparse, np.float32)]
-
-
 def prior_dense_and_flat_weights(sparse, flat: float) -> tuple[np.ndarray, list]:
-    """(:func:`prior_dense_for`, :func:`flat_weights`) of ``sparse`` (B, H, W, 1), ``flat`` > 0, from one Delaunay
-    triangulation per sample (:func:`prjax.baselines.linear_fill_and_spread`): the same arrays as the two calls."""
+    """(:func:`prior_dense_for`, the weights of :func:`multiscale_depth`'s blend: :func:`prjax.baselines.flat_weight`
+    per sample, None for one without points) of ``sparse`` (B, H, W, 1), ``flat`` > 0, from one Delaunay
+    triangulation per sample (:func:`prjax.baselines.linear_fill_and_spread`): the same arrays as separate calls."""
     lins, weights = [], []
     for s in np.asarray(sparse, np.float32):
         if (s > 0).any():
@@ -284,7 +279,7 @@ def multiscale_depth(depth, extra, sparse, flat: float, linear=None, weights=Non
     points where their Delaunay triangle is flat: ``linear + min(1, spread / flat) (mean - linear)``
     (:func:`prjax.baselines.triangle_spread`; outside the points' hull the mean is kept). ``linear``: that
     interpolation (B, H, W, 1) if already computed (:func:`prior_dense_for`); ``weights``: the blend's weights
-    if already computed (:func:`flat_weights`)."""
+    if already computed (:func:`prior_dense_and_flat_weights`)."""
     mean = np.mean([np.asarray(depth, np.float32)] + [np.asarray(d, np.float32) for d in extra], axis=0)
     if not flat:
         return mean
