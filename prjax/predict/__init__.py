@@ -83,13 +83,14 @@ depth scale, an output folder that holds inputs, a checkpoint that does not fit 
 raises a :class:`~prjax.errors.PRJaxError`; the command line (:mod:`prjax.tools.predict`)
 prints it and exits with status 2.
 
-A folder of frames is predicted as a pipeline: every frame is read and checked first (as above), then
-frame i+1 is read again and its read-out's host work done (linear fills, resizes, flat weights:
-:meth:`prjax.readout.ReadOut.prepare`) in a background thread while the network runs on frame i, so memory
-holds two frames however long the drive; the files are the same as frame after frame
-(``predict_frames(..., pipeline=False)``). The network is compiled once per distinct frame size (each pass of
-the read-out: with ``pretrained/outdoor``, three), on the first frame of that size ("compiled for ..." line);
-the seconds of a frame (``predictions.json``) are its read-out's, host work included, compilation excluded.
+A folder of frames: every frame is read and checked first (as above), and read again when it is predicted,
+so memory holds one frame however long the drive. ``predict_frames(..., pipeline=True)`` reads frame i+1
+and does its read-out's host work (linear fills, resizes, flat weights: :meth:`prjax.readout.ReadOut.prepare`)
+in a background thread while the network runs on frame i, with the same files; it is not the default: on
+2 cores the network's threads use both and the overlap made a frame 1.3x slower (bench/RESULTS.md,
+2026-12-25). The network is compiled once per distinct frame size (each pass of the read-out: with
+``pretrained/outdoor``, three), on the first frame of that size ("compiled for ..." line); the seconds of a
+frame (``predictions.json``) are its read-out's, host work included, compilation excluded.
 
 Where things are: :mod:`prjax.predict.frames` (matching and reading the frames),
 :mod:`prjax.predict.outdir` (the output folder and ``predictions.json``), :mod:`prjax.predict.run`

@@ -34,7 +34,7 @@ _WARM: dict[int, set] = {}   # frame sizes each cached read-out has been compile
 def predict_frames(ck, frames, out_dir, *, depth_scale: float = 256.0, kitti_submission: bool = False,
                    panels: bool = True, min_confidence: float | None = None, overwrite: bool = False,
                    holdout: float = 0.0, verbose: bool = True, ply: bool = False, intrinsics=None,
-                   pipeline: bool = True) -> list[dict]:
+                   pipeline: bool = False) -> list[dict]:
     """Run the network of ``ck`` (a :class:`prjax.checkpoint.Checkpoint`) on path triples, write the outputs.
 
     Every frame is read and checked before the first prediction, and the output folder too
@@ -47,10 +47,11 @@ def predict_frames(ck, frames, out_dir, *, depth_scale: float = 256.0, kitti_sub
     frame (:mod:`prjax.predict.ply`) with K from ``intrinsics`` (:func:`read_frame_intrinsics`), pixels under
     ``min_confidence`` left out.
 
-    ``pipeline`` (the default): frame i+1 is read again and its read-out's host work done
-    (:meth:`prjax.readout.ReadOut.prepare`: the linear fills, the resizes, the flat weights) in a background
-    thread while the network runs on frame i; the same files as ``pipeline=False``, which does it in turn.
-    Only the frame being predicted and the next are in memory, however many frames there are.
+    Each frame is read again when it is predicted, so only the frame being predicted (and with ``pipeline`` the
+    next) is in memory, however many frames there are. ``pipeline``: frame i+1 is read and its read-out's host
+    work done (:meth:`prjax.readout.ReadOut.prepare`: the linear fills, the resizes, the flat weights) in a
+    background thread while the network runs on frame i; the same files as without. Not the default: on
+    2 cores, where the network's threads use both, it was 1.3x slower (bench/RESULTS.md, 2026-12-25).
     """
     say = print if verbose else (lambda *a, **k: None)
     check_ply(ply, intrinsics, kitti_submission)
