@@ -62,7 +62,8 @@ def child(a) -> dict:
         prep = ro.prepare(rgb, sparse)
         passes = []
         for p in prep.passes:
-            m = ro.infer.lower(ck.variables, p.rgb, p.sparse, p.prior, p.spread, keep=p.keep).compile().memory_analysis()
+            m = ro.infer.lower(ck.variables, p.rgb, p.sparse, p.prior, p.spread,
+                               keep=p.keep).compile().memory_analysis()
             passes.append({"size": f"{p.size[1]}x{p.size[0]}", "temp_mb": round(m.temp_size_in_bytes / 2 ** 20),
                            "arguments_mb": round(m.argument_size_in_bytes / 2 ** 20),
                            "outputs_mb": round(m.output_size_in_bytes / 2 ** 20)})
@@ -121,9 +122,10 @@ def run(a) -> dict:
     peak = _status_mb(p.pid, "VmHWM")
     done.set()
     rss = [r for _, r in samples if r == r]
-    return {"command": " ".join(cmd), "returncode": p.returncode, "frames": a.frames, "wall_s": round(time.perf_counter() - t0),
-            "rss_mb_at_frame": [r for _, r in lines], "rss_first_frame_mb": lines[0][1] if lines else None,
-            "rss_last_frame_mb": lines[-1][1] if lines else None, "peak_rss_sampled_mb": round(max(rss)) if rss else None,
+    return {"command": " ".join(cmd), "returncode": p.returncode, "frames": a.frames,
+            "wall_s": round(time.perf_counter() - t0), "rss_mb_at_frame": [r for _, r in lines],
+            "rss_first_frame_mb": lines[0][1] if lines else None, "rss_last_frame_mb": lines[-1][1] if lines else None,
+            "peak_rss_sampled_mb": round(max(rss)) if rss else None,
             "peak_rss_vmhwm_mb": peak if peak == peak else None}
 
 

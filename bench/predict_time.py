@@ -2,13 +2,14 @@
 
     python bench/predict_time.py [--checkpoint pretrained/outdoor] [--repeats 3] [--peak_n 2048]
 
-For one real frame of each size under ../shared/realdata (a KITTI crop, 1216x352; a PandaSet frame, 960x540),
-batch 1, every step of :class:`prjax.readout.ReadOut` timed on its own (median of ``--repeats`` after one call
-that compiles): reading the frame, each linear fill, the flat weights (the triangle spread, with the frame's fill), each resize, each
-network pass, the blend, keeping the measured points, and writing the files predict writes (16-bit PNG, .npy,
-panel); then the whole read-out and the single-size one. Per network pass its FLOPs (XLA's cost analysis of the
-compiled pass) and GFLOP/s, against the machine's fp32 peak measured here on 2 threads (a large float32
-matmul in NumPy/OpenBLAS and in XLA, best of 5), at the start and again next to each pass (the same load). Prints one JSON object with the CPU model. Not a test.
+For one real frame of each size under ../shared/realdata (a KITTI crop, 1216x352; a PandaSet frame, 960x540), batch
+1, every step of :class:`prjax.readout.ReadOut` timed on its own (median of ``--repeats`` after one call that
+compiles): reading the frame, each linear fill, the flat weights (the triangle spread, with the frame's fill), each
+resize, each network pass, the blend, keeping the measured points, and writing the files predict writes (16-bit
+PNG, .npy, panel); then the whole read-out and the single-size one. Per network pass its FLOPs (XLA's cost analysis
+of the compiled pass) and GFLOP/s, against the machine's fp32 peak measured here on 2 threads (a large float32
+matmul in NumPy/OpenBLAS and in XLA, best of 5), at the start and again next to each pass (the same load).
+Prints one JSON object with the CPU model. Not a test.
 """
 from __future__ import annotations
 
@@ -122,7 +123,7 @@ def frame_times(ck, ro, single, label, rgb_path, sparse_path, scale, repeats: in
             q["peak_now"]["numpy_per_cpu_s"], q["peak_now"]["xla_per_cpu_s"]), 2)
         passes.append({k: round(v, 3) if isinstance(v, float) else v for k, v in q.items()})
     r["passes"] = passes
-    outs = ro.network(ck.variables, prep)
+    outs = jax.block_until_ready(ro.network(ck.variables, prep))      # finish alone, not the network's wait
     r["finish_s"], res = timed(lambda: ro.finish(prep, outs), repeats)       # resizes back, blend, measured kept
     r["prepare_s"], _ = timed(lambda: ro.prepare(rgb, sparse), repeats)
     r["readout_s"], _ = timed(lambda: jax.block_until_ready(ro(ck.variables, rgb, sparse)), repeats)

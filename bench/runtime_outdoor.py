@@ -79,7 +79,8 @@ def main(argv=None) -> int:
         bound = 1e-3 + 2e-4 * float(x["planes"][0, -1] - x["planes"][0, 0])
         med = {k: statistics.median(v[1:]) for k, v in times.items()}
         res["sizes"][f"{w}x{h}"] = {
-            "xla_s": round(med["xla"], 3), "onnx_s": round(med["onnx"], 3), "onnx_over_xla": round(med["onnx"] / med["xla"], 2),
+            "xla_s": round(med["xla"], 3), "onnx_s": round(med["onnx"], 3),
+            "onnx_over_xla": round(med["onnx"] / med["xla"], 2),
             "first_call_s": {k: round(v[0], 2) for k, v in times.items()}, "export_s": round(export_s, 1),
             "depth_max_abs_diff_m": float(err.max()), "depth_mean_abs_diff_m": float(err.mean()), "bound_m": bound,
             "within_bound": bool(err.max() <= bound and err.mean() <= 1e-4 and np.abs(
