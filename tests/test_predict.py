@@ -15,6 +15,7 @@ import sys
 
 import cv2
 import jax
+import ml_collections
 import numpy as np
 import pytest
 
@@ -690,3 +691,6 @@ def test_the_pipelined_prediction_writes_the_same_files_as_the_sequential_one(ti
     s = predict.load_user_frame(*frames[3])
     ref = readout.inference_fn(ck.config.model)(ck.variables, s["rgb"][None], s["sparse"][None])["depth"][0, ..., 0]
     np.testing.assert_array_equal(np.load(tmp_path / "True" / "f3.npy"), ref)
+    # compiled once per pass and frame size (2 passes x 2 sizes), not per frame nor per run
+    ro = readout.read_out(ml_collections.FrozenConfigDict(ck.config.model), readout.INFERENCE_KEYS)
+    assert ro.infer._cache_size() == 4
