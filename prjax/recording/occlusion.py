@@ -31,7 +31,7 @@ class OcclusionFilter:
     """The filter's settings (module docstring): window half-sizes in pixels and the relative depth margin."""
     along: int = 12
     across: int = 2
-    margin: float = 0.1
+    margin: float = 0.2
 
     def __post_init__(self):
         if int(self.along) != self.along or int(self.across) != self.across or self.along < 1 or self.across < 0:
