@@ -264,6 +264,27 @@ def test_show_through_removes_points_inside_a_near_object_only():
         OcclusionFilter(0, 2, 0.2)
 
 
+@settings(max_examples=20, deadline=None)
+@given(st.integers(0, 2 ** 31 - 1), st.integers(1, 9), st.integers(0, 3), st.floats(0.05, 0.5))
+def test_show_through_matches_a_reference_loop(seed, along, across, margin):
+    """Property: the erosions equal the rule written out per point (nearer on both sides, within the window)."""
+    rng = np.random.default_rng(seed)
+    d = np.where(rng.random((40, 50)) < 0.2, rng.uniform(1, 50, (40, 50)), 0).astype(np.float32)
+    f = OcclusionFilter(along, across, margin)
+    D = np.where(d > 0, d, np.inf)
+
+    def low(r0, r1, c0, c1):
+        w = D[max(r0, 0):r1, max(c0, 0):c1]
+        return w.min() if w.size else np.inf
+    ref = np.zeros(d.shape, bool)
+    for v, u in zip(*np.nonzero(d)):
+        lim = d[v, u] * np.float32(1 - margin)
+        a, c = along, across
+        ref[v, u] = (low(v - a, v, u - c, u + c + 1) < lim and low(v + 1, v + a + 1, u - c, u + c + 1) < lim) or \
+                    (low(v - c, v + c + 1, u - a, u) < lim and low(v - c, v + c + 1, u + 1, u + a + 1) < lim)
+    np.testing.assert_array_equal(show_through(d, f), ref)
+
+
 # ---------------------------------------------------------------- the command
 
 

@@ -42,23 +42,17 @@ class OcclusionFilter:
 
 
 def _side_min(d: np.ndarray, along: int, across: int, axis: int, sign: int) -> np.ndarray:
-    """Per pixel, the minimum of ``d`` over the pixels 1..``along`` steps to one side (``sign``) along ``axis``,
-    within ``across`` pixels across it."""
-    kernel = np.ones((1, 2 * across + 1) if axis == 0 else (2 * across + 1, 1), np.uint8)
-    spread = cv2.erode(d, kernel) if across else d          # the default border never wins a minimum
-    out = np.full_like(d, np.inf)
-    n = d.shape[axis]
-    for s in range(1, along + 1):
-        if s >= n:
-            break
-        src = [slice(None)] * 2
-        dst = [slice(None)] * 2
-        if sign > 0:      # neighbours at +s: out[i] sees spread[i + s]
-            src[axis], dst[axis] = slice(s, None), slice(None, n - s)
-        else:
-            src[axis], dst[axis] = slice(None, n - s), slice(s, None)
-        np.minimum(out[tuple(dst)], spread[tuple(src)], out=out[tuple(dst)])
-    return out
+    """Per pixel, the minimum of ``d`` over the pixels 1..``along`` steps to one side (``sign``) along ``axis``
+    (0: rows, 1: columns), within ``across`` pixels across it: one erosion with a one-sided kernel (the pixel's
+    own line is a zero row of the kernel; cv2's default border never wins a minimum)."""
+    k = np.ones((along + 1, 2 * across + 1), np.uint8)
+    k[0 if sign > 0 else along] = 0                   # the pixel's own row; the rest lies to one side
+    anchor_row = 0 if sign > 0 else along
+    if axis == 1:
+        k, anchor = k.T.copy(), (anchor_row, across)  # cv2 anchors are (x, y)
+    else:
+        anchor = (across, anchor_row)
+    return cv2.erode(d, k, anchor=anchor)
 
 
 def show_through(depth: np.ndarray, settings: OcclusionFilter = OcclusionFilter()) -> np.ndarray:
