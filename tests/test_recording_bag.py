@@ -359,6 +359,19 @@ def test_missing_and_corrupt_bags_are_one_line_errors(tmp_path):
         bag.read_bag(tmp_path)   # a folder without metadata.yaml
 
 
+@requires_rosbags
+def test_ros2_bag_without_message_definitions(tmp_path):
+    """Bags of ROS 2 Humble and before carry no message definitions: the reader falls back to ROS 2's types."""
+    import sqlite3
+    path = one_frame(tmp_path, "sqlite3", (image_msg(T0, "cam", RGB, "bgr8"), IMAGE))
+    with sqlite3.connect(path / "b.db3") as db:
+        assert db.execute("SELECT COUNT(*) FROM message_definitions").fetchone()[0] > 0
+        db.execute("DELETE FROM message_definitions")
+    _, frame = the_frame(path)
+    np.testing.assert_array_equal(frame.image, RGB[:, :, ::-1])
+    np.testing.assert_array_equal(frame.xyz, [[1.0, 2.0, 3.0]])
+
+
 def test_missing_rosbags_is_a_one_line_hint(monkeypatch, tmp_path):
     monkeypatch.setitem(sys.modules, "rosbags.highlevel", None)   # import rosbags.highlevel -> ImportError
     (tmp_path / "x.bag").write_bytes(b"")
