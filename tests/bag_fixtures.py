@@ -134,16 +134,21 @@ def tf_msg(t_ns: int, edges) -> dict:
     return {"transforms": transforms}
 
 
-def write_bag(path: pathlib.Path, version: str, messages) -> pathlib.Path:
-    """A bag of (topic, msgtype, receive time ns, fields dict) messages in the given order; returns its path."""
+def write_bag(path: pathlib.Path, version: str, messages, compression: str | None = None) -> pathlib.Path:
+    """A bag of (topic, msgtype, receive time ns, fields dict) messages in the given order; returns its path.
+    ``compression``: ROS 1 chunks ``"lz4"`` or ``"bz2"``; ROS 2 zstd per ``"file"`` or per ``"message"``."""
     ts = typestore(version)
     if version == "ros1":
         from rosbags.rosbag1 import Writer
         writer = Writer(path)
+        if compression:
+            writer.set_compression(Writer.CompressionFormat[compression.upper()])
     else:
-        from rosbags.rosbag2 import StoragePlugin, Writer
+        from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
         writer = Writer(path, version=9, storage_plugin=StoragePlugin.SQLITE3 if version == "sqlite3"
                         else StoragePlugin.MCAP)
+        if compression:
+            writer.set_compression(CompressionMode[compression.upper()], CompressionFormat.ZSTD)
     with writer:
         conns = {}
         for topic, msgtype, t_ns, fields in messages:

@@ -360,6 +360,22 @@ def test_missing_and_corrupt_bags_are_one_line_errors(tmp_path):
 
 
 @requires_rosbags
+@pytest.mark.parametrize("version, compression", [("ros1", "lz4"), ("ros1", "bz2"), ("sqlite3", "file"),
+                                                  ("mcap", "message")])
+def test_compressed_bags(tmp_path, version, compression):
+    """Chunk-compressed ROS 1 bags (rosbag record --lz4 / --bz2) and zstd-compressed ROS 2 bags."""
+    p = odd_points(9)
+    msgs = [("/cam/image", IMAGE, T0, image_msg(T0, "cam", RGB, "rgb8")),
+            ("/lidar/points", CLOUD, T0, cloud_msg(T0, "lidar", p, ODD_FIELDS))]
+    path = write_bag(bag_path(tmp_path, "z", version), version, msgs, compression)
+    if compression == "file":   # the compressed file itself names the bag too
+        path = path / "z.db3.zstd"
+    _, frame = the_frame(path)
+    np.testing.assert_array_equal(frame.image, RGB)
+    np.testing.assert_array_equal(frame.xyz, expected_xyz(p))
+
+
+@requires_rosbags
 def test_ros2_bag_without_message_definitions(tmp_path):
     """Bags of ROS 2 Humble and before carry no message definitions: the reader falls back to ROS 2's types."""
     import sqlite3

@@ -171,7 +171,7 @@ def _bag_path(path) -> pathlib.Path:
     if not path.exists():
         raise DataError(f"bag {path}: does not exist (give a ROS 1 .bag file, or a ROS 2 bag: its folder with "
                         f"metadata.yaml, or its .db3 / .mcap file)")
-    if path.is_file() and path.suffix in (".db3", ".mcap") and (path.parent / "metadata.yaml").is_file():
+    if path.is_file() and path.suffix in (".db3", ".mcap", ".zstd") and (path.parent / "metadata.yaml").is_file():
         return path.parent   # the whole ROS 2 bag (it may be split over several files)
     return path
 
