@@ -217,6 +217,7 @@ def test_camera_info_and_tf_static_chain(tmp_path, version):
     assert (rec.image_frame, rec.cloud_frame, rec.camera_info_topic) == ("camera_optical", "lidar", "/cam/camera_info")
     ci = rec.camera_info
     assert (ci["width"], ci["height"], ci["distortion_model"]) == (5, 4, "plumb_bob")
+    assert ci["binning"] == (0, 0) and ci["roi"] == (0, 0, 0, 0) and ci["frame_id"] == "camera_optical"
     np.testing.assert_array_equal(ci["K"], K)
     np.testing.assert_array_equal(ci["D"], D)
     expected = np.linalg.inv(T_base_cl @ T_cl_co) @ T_base_mount @ T_mount_lidar

@@ -25,8 +25,8 @@ Conventions (as the ROS message specifications define them, not as a sample bag 
   ``point_step`` and ``row_step`` (``row_step`` only when ``height > 1``), in the byte order ``is_bigendian``
   says; other fields, of any type, are ignored; an organised cloud is flattened row by row. NaN / inf points are
   kept (the projection counts and drops them). The points stay in the cloud's own frame.
-- **camera_info**: K (row-major 9), D, distortion_model, width, height of the first message (also P (3x4) and R
-  (3x3), and frame_id); a K of all zeros (the specification's "uncalibrated camera") counts as no camera_info.
+- **camera_info**: K (row-major 9), D, distortion_model, width, height of the first message (also P (3x4), R
+  (3x3), frame_id, binning and roi); a K of all zeros (the specification's "uncalibrated camera") counts as no camera_info.
   With several CameraInfo topics and none named, the one beside the image topic (``/cam/camera_info`` for
   ``/cam/image_raw`` or ``/cam/image_raw/compressed``) is taken.
 - **/tf_static** (``tf2_msgs/TFMessage``): each ``TransformStamped`` maps its ``child_frame_id`` into its
@@ -450,7 +450,9 @@ def _field(msg, where, *names):
 
 def read_camera_info(msg, where: str) -> dict | None:
     """A sensor_msgs CameraInfo -> {width, height, K (3,3), D (n,), distortion_model, P (3,4), R (3,3),
-    frame_id}; None for a K of all zeros (an uncalibrated camera)."""
+    frame_id, binning (x, y), roi (x_offset, y_offset, width, height)}; None for a K of all zeros (an uncalibrated
+    camera). K, width and height are those of the calibration; binning > 1 or a ROI (not all zeros) means the
+    images are a reduced view of that camera (smaller than width x height)."""
     K = np.asarray(_field(msg, where, "k", "K"), np.float64)
     P = np.asarray(_field(msg, where, "p", "P"), np.float64)
     R = np.asarray(_field(msg, where, "r", "R"), np.float64)
@@ -461,7 +463,8 @@ def read_camera_info(msg, where: str) -> dict | None:
     return {"width": int(msg.width), "height": int(msg.height), "K": K.reshape(3, 3),
             "D": np.asarray(_field(msg, where, "d", "D"), np.float64).reshape(-1),
             "distortion_model": str(msg.distortion_model), "P": P.reshape(3, 4), "R": R.reshape(3, 3),
-            "frame_id": _frame_id(msg.header.frame_id)}
+            "frame_id": _frame_id(msg.header.frame_id), "binning": (int(msg.binning_x), int(msg.binning_y)),
+            "roi": (int(msg.roi.x_offset), int(msg.roi.y_offset), int(msg.roi.width), int(msg.roi.height))}
 
 
 # ---- pairing and the transform tree --------------------------------------------------------------------------
