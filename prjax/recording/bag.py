@@ -363,7 +363,8 @@ def _raw_layout(msg, where: str):
 
 
 def _to_rgb8(a: np.ndarray, order) -> np.ndarray:
-    """(H, W, C) samples -> (H, W, 3) uint8 RGB: 16-bit scaled by 255/65535, grey repeated, alpha dropped."""
+    """(H, W, C) samples -> (H, W, 3) uint8 RGB (``order``: the channels that give R, G, B): 16-bit scaled by
+    255/65535, grey repeated, alpha dropped."""
     if a.dtype.itemsize == 2:
         a = np.round(a.astype(np.float32) / 257.0).astype(np.uint8)
     if a.shape[2] == 1:
@@ -381,19 +382,19 @@ def decode_image(msg, msgtype: str, where: str) -> np.ndarray:
             raise DataError(f"{where}: CompressedImage ({msg.format!r}, {len(msg.data)} bytes) cannot be decoded "
                             f"by OpenCV (corrupt, or a format it does not read)")
         img = img[:, :, None] if img.ndim == 2 else img
-        rgb = _compressed_format(msg.format)[1]
-        order = {1: None, 3: (0, 1, 2) if rgb else (2, 1, 0), 4: (0, 1, 2) if rgb else (2, 1, 0)}.get(img.shape[2])
         if img.shape[2] not in (1, 3, 4):
             raise DataError(f"{where}: CompressedImage with {img.shape[2]} channels; expected 1, 3 or 4")
-        return _to_rgb8(img, order)
+        return _to_rgb8(img, (0, 1, 2) if _compressed_format(msg.format)[1] else (2, 1, 0))
     shape, dtype, strides, order = _raw_layout(msg, where)
     a = np.ndarray(shape, dtype=dtype, buffer=_buffer(msg.data), strides=strides)
     return _to_rgb8(a.astype(dtype.newbyteorder("=")), order)
 
 
 def _buffer(data) -> np.ndarray:
-    return np.ascontiguousarray(np.asarray(data, dtype=np.uint8)) if not isinstance(data, (bytes, bytearray)) \
-        else np.frombuffer(data, np.uint8)
+    """A message's ``data`` (rosbags gives a uint8 array; bytes also taken) as a contiguous uint8 array."""
+    if isinstance(data, (bytes, bytearray, memoryview)):
+        return np.frombuffer(data, np.uint8)
+    return np.ascontiguousarray(data, dtype=np.uint8)
 
 
 def cloud_layout(msg, where: str):
