@@ -418,3 +418,23 @@ def test_pandaset_raw_sweeps_reproduce_sparse(realdata, tmp_path):
         ref = cv2.imread(str(ps / "sparse" / f"{i:05d}.png"), cv2.IMREAD_UNCHANGED)
         assert np.count_nonzero(got != ref) <= 15, i                       # of ~11,900 points
         assert abs(np.count_nonzero(got) - np.count_nonzero(ref)) <= 3
+
+
+@pytest.mark.parametrize("version", ["ros1", "sqlite3", "mcap"])
+def test_bag_route_gives_the_folder_route_maps(realdata, tmp_path, version):
+    """A ROS 1 / ROS 2 bag written from the KITTI frames of one calibration (000001, 000002) projects to the same
+    maps and images as the folder route (topics, camera_info and /tf_static found by type)."""
+    pytest.importorskip("rosbags")
+    from bag_fixtures import bag_path, kitti_frames, write_kitti_bag
+    lf = realdata / "kitti" / "lidar_frames"
+    frames = [f for f in kitti_frames(lf) if f.name in ("000001", "000002")]
+    bag = write_kitti_bag(frames, bag_path(tmp_path, "kitti", version), version)
+    assert project_main(["--bag", str(bag), "--out", str(tmp_path / "b"), "--quiet"]) == 0
+    rows = read_frames_txt(tmp_path / "b" / "frames.txt")
+    assert len(rows) == 2 and all(abs(float(r["dt_s"])) <= 0.05 for r in rows)
+    for row, f in zip(rows, frames):
+        ref = cv2.imread(str(lf / "velodyne_raw" / f"{f.name}.png"), cv2.IMREAD_UNCHANGED)
+        got = cv2.imread(str(tmp_path / "b" / "sparse" / f"{row['name']}.png"), cv2.IMREAD_UNCHANGED)
+        assert np.count_nonzero(got != ref) <= 2, f.name          # a tf chain's last-bit rounding may flip a tie
+        np.testing.assert_array_equal(cv2.imread(str(tmp_path / "b" / "rgb" / f"{row['name']}.png")),
+                                      cv2.imread(str(f.image)))
