@@ -436,9 +436,17 @@ def test_a_scan_keeps_its_points_when_its_frame_is_resized_or_zoomed(tmp_path):
     assert K[0, 0] * 0.49 <= min(fx) and max(fx) <= K[0, 0] * 1.01
     assert FolderDataset(tmp_path, zoom_range=(0.5, 1.0), **dict(args, augment=False)).get(0, 2)["K"][0, 0] \
         == FolderDataset(tmp_path, **dict(args, augment=False)).get(0, 2)["K"][0, 0]   # no augmentation: no zoom
-    with pytest.raises(DataError, match=r"f0 \(30x20 after a zoom of 0.25 \(data.zoom_range=\(0.25, 0.25\)\)\) is "
-                                         r"smaller than the training crop 60x40"):
-        FolderDataset(tmp_path, zoom_range=(0.25, 0.25), **args).get(0, 0)
+    # a frame that the smallest zoom makes smaller than the crop: refused when the folder is opened (issue 53,
+    # item 4), naming the zoom the frames need (40/80 -> 0.50 rounded up) and the crop that fits
+    with pytest.raises(DataError, match=r"frame f0 \(120x80\) is 30x20 at the smallest zoom of "
+                                         r"data.zoom_range=\(0.25, 0.25\), smaller than the training crop 60x40 "
+                                         r"\(W x H\): set data.height/data.width to at most 20/30"):
+        FolderDataset(tmp_path, zoom_range=(0.25, 0.25), **args)
+    with pytest.raises(DataError, match=r"\(0.25, 1.0\), smaller than the training crop 60x40 \(W x H\): raise "
+                                         r"data.zoom_range's low end to at least 0.50"):
+        FolderDataset(tmp_path, zoom_range=(0.25, 1.0), **args)
+    with pytest.raises(DataError, match=r"frame f0 \(120x80\) is smaller than the training crop 200x40"):
+        FolderDataset(tmp_path, **dict(args, width=200))
     with pytest.raises(DataError, match=r"zoom_range=\(1.0, 0.5\)"):
         FolderDataset(tmp_path, zoom_range=(1.0, 0.5))
     from prjax.config import base_config
@@ -474,3 +482,25 @@ def test_camera_effects_change_only_the_training_rgb_of_a_folder(tmp_path):
     from prjax.data.pipeline import _mix_folder
     c.data.update_from_flattened_dict({"dataset": "synthetic", "mix_path": str(tmp_path), "mix_frames": ("f0",)})
     np.testing.assert_array_equal(_mix_folder(c.data, 0).get(0, 1)["rgb"], a["rgb"])    # the mix keeps its camera
+
+
+def test_finetune_lidar_refuses_frames_its_smallest_zoom_makes_smaller_than_the_crop(tmp_path):
+    """Issue 53, item 4: configs/finetune_lidar.py (128x256 windows, zoom 0.5-1.5) on 400x200 frames is refused
+    when the training folder is opened, not at the step that first draws a small zoom (where a resume, seeded,
+    dies again); the line names both fixes. 600x300 frames fit (0.5 x 300 = 150 >= 128)."""
+    from conftest import config_with
+    from prjax.data.pipeline import make_dataset
+    for i in range(2):
+        rgb, sparse, depth, _ = _frame(200, 400, index=i)
+        _write(tmp_path / "small", f"{i:05d}", rgb, sparse, depth, scale=1000.0)
+        rgb, sparse, depth, _ = _frame(300, 600, index=i)
+        _write(tmp_path / "large", f"{i:05d}", rgb, sparse, depth, scale=1000.0)
+    fields = {"data.train_frames": ("00000",), "data.val_frames": ("00001",)}
+    c = config_with("finetune_lidar", {**fields, "data.path": str(tmp_path / "small")})
+    with pytest.raises(DataError, match=r"frame 00000 \(400x200\) is 200x100 at the smallest zoom of "
+                                         r"data.zoom_range=\(0.5, 1.5\), smaller than the training crop 256x128 "
+                                         r"\(W x H\): raise data.zoom_range's low end to at least 0.64 .*set "
+                                         r"data.height/data.width to at most 100/200"):
+        make_dataset(c.data, "train", 0)
+    c = config_with("finetune_lidar", {**fields, "data.path": str(tmp_path / "large")})
+    assert make_dataset(c.data, "train", 0).get(0, 0)["rgb"].shape[:2] == (128, 256)

@@ -72,6 +72,7 @@ With ``height`` / ``width`` set, frames are cropped to that size (``crop`` =
 from __future__ import annotations
 
 import fnmatch
+import math
 import pathlib
 
 import numpy as np
@@ -378,8 +379,29 @@ class FolderDataset:
         self.zoom_range = zoom_range_of(zoom_range)
         if self.draw and self.num_sparse <= 0 and not (self.train and self.density_range[1] > 0):
             raise DataError(f"drawing the sparse input needs num_sparse > 0, got {num_sparse}")
+        if self.augment and self.height and self.width:
+            self._check_crop_fits()
         if check_depth_units:
             check_units(self.frames, self.depth_scale, scale_flag=scale_flag)
+
+    def _check_crop_fits(self) -> None:
+        """Training windows: every frame, at the smallest zoom of ``zoom_range`` (after ``long_side``), holds the
+        crop; else one DataError now (not at the step that first draws that zoom, which a seeded resume repeats)."""
+        H, W = int(self.height), int(self.width)
+        lo = self.zoom_range[0] if self.zoom_range != (1.0, 1.0) else 1.0
+        for (img, *_), size in zip(self.frames, self.image_sizes):
+            if size is None:
+                continue
+            h, w = working_size(*size, self.long_side) if self.long_side else size
+            zh, zw = (max(1, int(round(n * lo))) for n in (h, w))
+            if zh >= H and zw >= W:
+                continue
+            need = math.ceil(100 * max((H - 0.5) / h, (W - 0.5) / w)) / 100
+            at = f" is {zw}x{zh} at the smallest zoom of data.zoom_range={self.zoom_range}," if lo != 1.0 else " is"
+            fix = (f"raise data.zoom_range's low end to at least {need:.2f} (its frames need a zoom >= {need:.2f}), "
+                   if need <= self.zoom_range[1] and lo != 1.0 else "")
+            raise DataError(f"frame {img.stem} ({w}x{h}){at} smaller than the training crop {W}x{H} (W x H): "
+                            f"{fix}set data.height/data.width to at most {zh}/{zw}, or leave the frame out")
 
     def __len__(self) -> int:
         return len(self.frames)
