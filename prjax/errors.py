@@ -63,6 +63,10 @@ class NonFiniteLossError(PRJaxError, FloatingPointError):
     """The training loss became NaN/inf; the run stopped without saving that state."""
 
 
+class RunsFailedError(PRJaxError, RuntimeError):
+    """Some runs of a study failed; their report was written aside (never over a good one)."""
+
+
 class Interrupted(PRJaxError):
     """Stopped by SIGINT / SIGTERM after a finished unit of work (a training step, which was saved; a
     predicted frame, which was recorded); exit status 128 + signal."""

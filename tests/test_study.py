@@ -237,3 +237,100 @@ def test_quick_study_end_to_end(tmp_path, realdata_or_none):
 def realdata_or_none():
     from conftest import REALDATA  # noqa: PLC0415
     return REALDATA if REALDATA.is_dir() else None
+
+
+# ------------------------------------------------------------------ bad options, failed runs, a stop (issue 53)
+def _study_main(argv, capsys):
+    from conftest import call_main  # noqa: PLC0415
+    from prjax.tools.study import main  # noqa: PLC0415
+    return call_main(main, argv, capsys)
+
+
+@pytest.mark.parametrize("bad", [["--seeds", "-1"], ["--seeds", ""], ["--steps", "-5"],
+                                 ["--real_max_images", "-1"], ["--variants", ""], ["--variants", ","],
+                                 ["--out", "a_file"], ["--report", "a_folder"]])
+def test_bad_study_options_are_refused_before_any_run(bad, tmp_path, capsys, monkeypatch):
+    """Issue 53, item 1: each bad value is one line and exit 2 before the first run; nothing is written."""
+    (tmp_path / "a_file").write_text("mine")
+    (tmp_path / "a_folder").mkdir()
+    monkeypatch.chdir(tmp_path)
+
+    def no_run(*a, **k):
+        raise AssertionError("a run started")
+
+    monkeypatch.setattr("prjax.study.run.run_variant_seed", no_run)
+    monkeypatch.setattr("prjax.study.run.run_baselines", no_run)
+    argv = ["--out", "out", "--report", "R.md", "--no_real", "--variants", "full", *bad]
+    code, _, err = _study_main(argv, capsys)
+    assert code == 2, err
+    assert err.startswith("error: ") and err.count("\n") == 1, err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a_file", "a_folder"]
+    assert (tmp_path / "a_file").read_text() == "mine"
+
+
+def test_failed_runs_never_replace_the_report(tmp_path, capsys, monkeypatch):
+    """Issue 53, item 1: runs that fail leave --report and its pictures as they were, write their own report
+    under <out>/failed/, and the command exits 2 naming the first failure."""
+    report, png = tmp_path / "STUDY.md", tmp_path / "study" / "rmse_per_variant.png"
+    png.parent.mkdir()
+    report.write_text("a good study")
+    png.write_bytes(b"a good plot")
+    calls = []
+
+    def failing(cfg, workdir):
+        calls.append(workdir)
+        raise ValueError("expected non-negative integer")
+
+    monkeypatch.setattr("prjax.train.train_and_evaluate", failing)
+    out = tmp_path / "out"
+    code, _, err = _study_main(["--variants", "full,DA", "--seeds", "0", "--out", out, "--report", report,
+                                "--no_real"], capsys)
+    assert code == 2 and len(calls) == 2
+    assert err.startswith("error: 2 of 2 study runs failed") and err.count("\n") == 1, err
+    assert "ValueError: expected non-negative integer" in err and str(report) in err
+    assert report.read_text() == "a good study" and png.read_bytes() == b"a good plot"
+    assert "- DA seed 0: `ValueError: expected non-negative integer`" in (out / "failed" / "STUDY.md").read_text()
+    assert (out / "study.json").is_file()
+
+
+def test_a_stop_ends_the_study(tmp_path, capsys, monkeypatch):
+    """Issue 53, item 2: SIGINT / SIGTERM in a run (the training's Interrupted) stops the whole study with the
+    training's exit status and one line, the stopped run is not recorded as failed (a rerun resumes it)."""
+    from prjax.errors import Interrupted  # noqa: PLC0415
+    calls = []
+
+    def stopped(cfg, workdir):
+        calls.append(workdir)
+        raise Interrupted("SIGTERM at step 1/4: stopped after a finished step; no checkpoint yet. Run the same "
+                          "command to resume.", exit_code=143)
+
+    monkeypatch.setattr("prjax.train.train_and_evaluate", stopped)
+    out = tmp_path / "out"
+    code, _, err = _study_main(["--variants", "full,DA", "--seeds", "0", "--out", out, "--report",
+                                tmp_path / "R.md", "--no_real"], capsys)
+    assert code == 143 and len(calls) == 1
+    assert err.startswith("error: study stopped in run 1/2 (full seed 0), 0 finished: SIGTERM at step 1/4")
+    assert err.count("\n") == 1, err
+    assert not (out / "runs" / "full" / "seed0" / "result.json").exists()
+    assert not (tmp_path / "R.md").exists()
+
+
+@pytest.mark.slow(reason="trains a --quick study run, stops the next one with SIGTERM, resumes")
+def test_sigterm_stops_the_study_and_a_rerun_reuses_the_finished_runs(tmp_path):
+    """Issue 53, item 2, with a real signal: SIGTERM during the second run ends the study (143, one line);
+    the same command then reuses the first run and finishes."""
+    import signal  # noqa: PLC0415
+    argv = [sys.executable, "-m", "prjax.study", "--quick", "--variants", "full,DA", "--no_real", "--out", "out",
+            "--report", "R.md"]
+    proc = subprocess.Popen(argv, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    lines = []
+    for line in proc.stdout:
+        lines.append(line)
+        if line.startswith("[study] run 2/2: DA"):
+            proc.send_signal(signal.SIGTERM)
+            break
+    rest, err = proc.communicate(timeout=600)
+    assert proc.returncode == 143, "".join(lines) + rest + err
+    assert err.strip().count("\n") == 0 and not (tmp_path / "R.md").exists(), err
+    log = _run_study(argv[3:], cwd=tmp_path)
+    assert "full seed 0: reusing" in log and (tmp_path / "R.md").is_file()

@@ -12,6 +12,7 @@ import numpy as np
 from prjax import checkpoint as ckpt_lib
 from prjax import evaluate as ev
 from prjax.config import config_to_dict
+from prjax.errors import Interrupted, RunsFailedError, UsageError
 from prjax.paths import absolute
 from prjax.study.aggregate import compare, summarize
 from prjax.study.configs import REPO, apply_quick, eval_config, load_study_config
@@ -40,24 +41,35 @@ def output_paths(out: str | None, report: str | None, *, quick: bool) -> tuple[p
 
 def run_study(args, command: str) -> int:
     """The whole study (see :mod:`prjax.study`) with the options of ``python -m prjax.study``
-    (:mod:`prjax.tools.study`): train, score, aggregate, plot, write the report."""
+    (:mod:`prjax.tools.study`): train, score, aggregate, plot, write the report.
+
+    Every option is checked before the first run. A study in which a run failed writes its report to
+    ``<out>/failed/`` (never over ``--report``, which may be a good study) and raises :class:`RunsFailedError`;
+    SIGINT / SIGTERM stop it after the current training step (:class:`Interrupted`, 130 / 143): rerunning the
+    same command reuses the finished runs and resumes the stopped one from its checkpoint."""
     t_start = time.time()
     keys = parse_variants(args.variants)
+    if args.real_max_images < 0:
+        raise UsageError(f"--real_max_images must be >= 0 (0 = all frames), got {args.real_max_images}")
     base, settings, seeds = _budget(args)
     out, report = output_paths(args.out, args.report, quick=args.quick)
+    _check_writable(out, report)
     out.mkdir(parents=True, exist_ok=True)
+
+    trained = [k for k in keys if VARIANT_BY_KEY[k].trained]
+    untrained = [k for k in keys if not VARIANT_BY_KEY[k].trained]
+    results = _train_and_score(keys, trained, untrained, seeds, base, settings, out, report, args, t_start)
+    failures = [r for recs in results.values() for r in recs if "error" in r]
+    if failures:      # a report of failed runs never replaces the one at --report
+        report = out / "failed" / report.name
     img_dir = report.parent / IMAGE_DIR_NAME
     img_dir.mkdir(parents=True, exist_ok=True)
 
     def rel(p):
         return os.path.relpath(p, report.parent)
 
-    trained = [k for k in keys if VARIANT_BY_KEY[k].trained]
-    untrained = [k for k in keys if not VARIANT_BY_KEY[k].trained]
-    results = _train_and_score(keys, trained, untrained, seeds, base, settings, out, report, args, t_start)
     summary = summarize(results)
     comparisons = compare(summary)
-    failures = [r for recs in results.values() for r in recs if "error" in r]
     images = _plots(summary, results, trained, img_dir, rel)
     cks = _first_seed_networks(results, seeds)
     images.update(_sample_pictures(cks, keys, base, settings, img_dir, rel))
@@ -74,8 +86,24 @@ def run_study(args, command: str) -> int:
         {"command": command, "wall_seconds": wall, "summary": summary, "comparisons": comparisons,
          "results": results, "real": real, "real_note": real_note, "images": images,
          "base_config": config_to_dict(base), "settings": settings.to_dict()}, indent=2, default=ev.json_default))
+    if failures:
+        first = failures[0]
+        raise RunsFailedError(
+            f"{len(failures)} of {len(trained) * len(seeds)} study runs failed (first: {first['variant']} seed "
+            f"{first['seed']}: {first['error']}; its trace is in {first['workdir']}/result.json); their report is "
+            f"{path}, {output_paths(args.out, args.report, quick=args.quick)[1]} was not replaced. Fix the cause "
+            "and run the same command: finished runs are reused")
     say(f"[study] wrote {path} and {out / 'study.json'} in {fmt_time(wall)}")
     return 0
+
+
+def _check_writable(out: pathlib.Path, report: pathlib.Path) -> None:
+    """Refuse, before any run, an --out that is a file and a --report that is a folder."""
+    for p in [out, *out.parents]:
+        if p.exists() and not p.is_dir():
+            raise UsageError(f"--out {out}: {p} is a file, not a folder")
+    if report.is_dir():
+        raise UsageError(f"--report {report} is a folder; give the path of the report file (e.g. {report}/STUDY.md)")
 
 
 def _budget(args):
@@ -87,9 +115,18 @@ def _budget(args):
             print(f"[study] --quick: XLA_FLAGS={os.environ['XLA_FLAGS']!r} (fast compilation)", flush=True)
     seeds = parse_seeds(args.seeds, settings.seeds)
     settings.seeds = tuple(seeds)
+    if args.steps < 0:
+        raise UsageError(f"--steps must be >= 0 (0 = configs/study.py's {_steps(base)}), got {args.steps}")
     if args.steps:   # keep the schedule's shape: the epochs stay, each gets steps / num_epochs batches
         base.data.train_size = max(1, int(args.steps) // int(base.num_epochs)) * int(base.batch_size)
+        if _steps(base) != args.steps:
+            say(f"[study] --steps {args.steps}: {_steps(base)} steps per run (whole epochs: {base.num_epochs} "
+                f"epochs of {_steps(base) // int(base.num_epochs)} steps)")
     return base, settings, seeds
+
+
+def _steps(base) -> int:
+    return int(base.num_epochs) * (int(base.data.train_size) // int(base.batch_size))
 
 
 def _train_and_score(keys, trained, untrained, seeds, base, settings, out, report, args, t_start) -> dict:
@@ -103,8 +140,12 @@ def _train_and_score(keys, trained, untrained, seeds, base, settings, out, repor
     for i, (k, s) in enumerate(jobs):
         t0 = time.time()
         say(f"[study] run {i + 1}/{len(jobs)}: {k} seed {s}")
-        rec = run_variant_seed(VARIANT_BY_KEY[k], s, base, settings, out, fresh=args.fresh,
-                               keep_checkpoint=args.keep_checkpoints or (k, s) in keepers, say=say)
+        try:
+            rec = run_variant_seed(VARIANT_BY_KEY[k], s, base, settings, out, fresh=args.fresh,
+                                   keep_checkpoint=args.keep_checkpoints or (k, s) in keepers, say=say)
+        except Interrupted as e:
+            raise Interrupted(f"study stopped in run {i + 1}/{len(jobs)} ({k} seed {s}), {i} finished: {e} "
+                              "The finished runs are reused.", exit_code=e.exit_code) from None
         results[k].append(rec)
         done_seconds.append(time.time() - t0)
         eta = np.mean(done_seconds) * (len(jobs) - i - 1)

@@ -14,7 +14,7 @@ from prjax import checkpoint as ckpt_lib
 from prjax import evaluate as ev
 from prjax import train
 from prjax.config import config_to_dict
-from prjax.errors import CheckpointError
+from prjax.errors import CheckpointError, Interrupted
 from prjax.study.configs import eval_config, variant_config
 from prjax.study.variants import VARIANT_BY_KEY, Variant
 
@@ -95,6 +95,8 @@ def run_variant_seed(variant: Variant, seed: int, base, settings, out: pathlib.P
         m = res["methods"]["prnet" if ck.name == "prnet" else "regression"]
         rec.update(metrics=m["aggregate_si"], num_images=m["num_images_with_gt"],
                    eval_seconds=time.time() - t1, checkpoint_step=ck.step)
+    except Interrupted:   # SIGINT / SIGTERM: the training saved its steps; the study stops (prjax.study.run)
+        raise
     except Exception as e:  # noqa: BLE001 -- one failed run must not stop the study
         rec.update(error=f"{type(e).__name__}: {e}", traceback=traceback.format_exc(limit=8))
         say(f"[study] {variant.key} seed {seed} FAILED: {rec['error']}")

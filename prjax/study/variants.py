@@ -80,10 +80,13 @@ CLAIMS: tuple[Claim, ...] = (
 
 
 def parse_variants(text: str | None) -> list[str]:
-    """``"full,UA"`` -> keys in table order; None/"all" -> every variant. Unknown names: ValueError."""
-    if not text or text == "all":
+    """``"full,UA"`` -> keys in table order; None/"all" -> every variant. Unknown names or none: UsageError."""
+    if text is None or text == "all":
         return [v.key for v in VARIANTS]
     keys = [k.strip() for k in text.split(",") if k.strip()]
+    if not keys:
+        raise UsageError(f"--variants {text!r} names no variant; give some of {[v.key for v in VARIANTS]} "
+                         "or 'all'")
     bad = [k for k in keys if k not in VARIANT_BY_KEY]
     if bad:
         raise UsageError(f"unknown variant(s) {bad}; expected some of {[v.key for v in VARIANTS]}")
@@ -91,7 +94,8 @@ def parse_variants(text: str | None) -> list[str]:
 
 
 def parse_seeds(text: str | None, default: Sequence[int]) -> list[int]:
-    if not text:
+    """``"0,1"`` -> [0, 1]; None -> ``default``. Not distinct integers from 0 to 2**31 - 1: UsageError."""
+    if text is None:
         return list(default)
     try:
         seeds = [int(s) for s in text.split(",") if s.strip()]
@@ -99,4 +103,7 @@ def parse_seeds(text: str | None, default: Sequence[int]) -> list[int]:
         raise UsageError(f"--seeds must be comma-separated integers, got {text!r}") from None
     if not seeds or len(set(seeds)) != len(seeds):
         raise UsageError(f"--seeds must name distinct integers, got {text!r}")
+    bad = [s for s in seeds if not 0 <= s < 2 ** 31]
+    if bad:
+        raise UsageError(f"--seeds must be integers from 0 to 2**31 - 1, got {bad[0]}")
     return seeds
