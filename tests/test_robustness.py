@@ -351,3 +351,32 @@ def test_frames_without_ground_truth_are_an_error(tiny_workdir, realdata, tmp_pa
     code, _, err = call_main(rb_cli.main, ["--checkpoint", tiny_workdir, "--dataset", "folder", "--data_path",
                                            realdata / "kitti" / "lidar_frames", "--out", tmp_path], capsys)
     assert code == 2 and "has ground truth" in err and "Traceback" not in err
+
+
+def test_out_is_checked_before_the_sweep_and_foreign_files_are_kept(tmp_path):
+    """Issue 53, item 5: an --out that is a file (or lies under one), or that holds report files prjax robustness
+    did not write, is refused before the checkpoint is even read; its own report is replaced, and --overwrite
+    replaces the others."""
+    from prjax.errors import CheckpointError, UsageError
+    none = tmp_path / "no_checkpoint"
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "robustness.json").write_text('{"my": "numbers"}')
+    (mine / "noise.png").write_bytes(b"my plot")
+    with pytest.raises(UsageError, match=r"already holds robustness.json, noise.png, not written by prjax "
+                                         r"robustness: pass --overwrite"):
+        rb.run_robustness(none, mine)
+    assert (mine / "robustness.json").read_text() == '{"my": "numbers"}'
+    (tmp_path / "a_file").write_text("x")
+    with pytest.raises(UsageError, match=r"a_file is a file: give a folder"):
+        rb.run_robustness(none, tmp_path / "a_file")
+    with pytest.raises(UsageError, match=r"lies under the file .*a_file"):
+        rb.run_robustness(none, tmp_path / "a_file" / "sub")
+    with pytest.raises(CheckpointError):                       # past the check: --overwrite
+        rb.run_robustness(none, mine, overwrite=True)
+    ours = tmp_path / "ours"
+    ours.mkdir()
+    (ours / "robustness.json").write_text(json.dumps({"protocols": {}, "settings": {}}))
+    (ours / "noise.png").write_bytes(b"an earlier run's plot")
+    with pytest.raises(CheckpointError):                       # past the check: an earlier robustness report
+        rb.run_robustness(none, ours)

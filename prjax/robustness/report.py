@@ -4,15 +4,46 @@ from __future__ import annotations
 
 import json
 import math
+import pathlib
 from typing import Mapping
 
 from prjax import evaluate as ev
-from prjax.errors import OutputError
+from prjax.errors import OutputError, UsageError
 from prjax.paths import absolute
 from prjax.robustness import plots
 from prjax.robustness.settings import REPORT_METRICS, table_scale
 
-__all__ = ["render_markdown", "write_report"]
+__all__ = ["REPORT_FILES", "check_out_dir", "render_markdown", "write_report"]
+
+REPORT_FILES = ("robustness.json", "robustness.md", "density.png", "patterns.png", "beams.png", "noise.png",
+                "sparsification.png", "reliability.png")     # every file write_report may write
+
+
+def _is_report_json(path: pathlib.Path) -> bool:
+    try:
+        res = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, ValueError):
+        return False
+    return isinstance(res, dict) and isinstance(res.get("protocols"), dict) and "settings" in res
+
+
+def check_out_dir(out, overwrite: bool = False) -> pathlib.Path:
+    """Before the sweep: refuse an ``--out`` that is a file or lies under one, and one holding report files
+    (:data:`REPORT_FILES`) that prjax robustness did not write, unless ``overwrite`` (predict's and export's
+    rule: prjax replaces its own files, nobody else's). Its own: the files of a folder whose
+    ``robustness.json`` is a robustness report."""
+    out = absolute(out)
+    for p in [out, *out.parents]:
+        if p.exists() and not p.is_dir():
+            what = "is a file" if p == out else f"lies under the file {p}"
+            raise UsageError(f"--out {out} {what}: give a folder for the robustness report")
+    if not out.is_dir() or overwrite or _is_report_json(out / "robustness.json"):
+        return out
+    foreign = [f for f in REPORT_FILES if (out / f).exists()]
+    if foreign:
+        raise UsageError(f"--out {out} already holds {', '.join(foreign)}, not written by prjax robustness: pass "
+                         "--overwrite to replace them, or choose another folder")
+    return out
 
 
 def write_report(res: dict, out) -> None:

@@ -17,11 +17,10 @@ from prjax import metrics as metrics_lib
 from prjax.checkpoint import Checkpoint, load_checkpoint
 from prjax.errors import DataError, UsageError
 from prjax.model import inference_fn
-from prjax.paths import absolute
 from prjax.robustness import protocols
 from prjax.robustness.calibration import calibration_frame, calibration_summary, sparsification_fractions
 from prjax.robustness.protocols import Frame, Sweep
-from prjax.robustness.report import write_report
+from prjax.robustness.report import check_out_dir, write_report
 from prjax.robustness.settings import FULL, QUICK, Settings, protocol_rng, select_frames
 
 __all__ = ["run_robustness"]
@@ -78,7 +77,7 @@ def run_robustness(checkpoint, out_dir, *, dataset: str | None = None, data_path
                    width: int = 0, quick: bool = False, settings: Settings | None = None,
                    max_frames: int | None = None, seed: int = 0, lidar: str = "auto",
                    baselines: Sequence[str] = ev.BASELINE_METHODS, depth_scale: float | None = None,
-                   command: str | None = None, verbose: bool = True) -> dict:
+                   command: str | None = None, verbose: bool = True, overwrite: bool = False) -> dict:
     """Run every protocol on ``checkpoint`` (a :class:`~prjax.checkpoint.Checkpoint` or a path) and write
     ``robustness.md``, ``robustness.json`` and the plots into ``out_dir``; returns the JSON dict.
 
@@ -86,10 +85,12 @@ def run_robustness(checkpoint, out_dir, *, dataset: str | None = None, data_path
     :func:`prjax.evaluate.prepare_data_config` (default: the checkpoint's config). ``settings``
     (default :data:`FULL`, or :data:`QUICK` with ``quick``); ``max_frames`` overrides its frame
     count (0 = every frame of the split). ``lidar``: whether the standard input is a LiDAR scan
-    (auto | yes | no; runs protocol 3).
+    (auto | yes | no; runs protocol 3). ``out_dir`` is checked first (:func:`check_out_dir`: report files
+    that prjax robustness did not write are replaced only with ``overwrite``).
     """
     t_start = time.perf_counter()
     say = print if verbose else (lambda *a, **k: None)
+    out = check_out_dir(out_dir, overwrite)
     st = (settings or (QUICK if quick else FULL)).check()
     unknown = [b for b in baselines if b not in bl.BASELINES]
     if unknown:
@@ -103,7 +104,6 @@ def run_robustness(checkpoint, out_dir, *, dataset: str | None = None, data_path
     is_lidar, lidar_reason = _lidar_input(cfg, lidar)
     units = ev.table_units(cfg.data, cfg.model)
     max_depth = float(cfg.get("eval_max_depth", 0.0) or 0.0) or None
-    out = absolute(out_dir)
     ds = ev.make_eval_dataset(cfg)
     indices = select_frames(len(ds), n_frames, seed)
     scorer = _Scorer(ck, baselines, max_depth)

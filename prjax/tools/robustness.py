@@ -5,7 +5,8 @@
     python -m prjax.robustness --checkpoint runs/synthetic_tiny --dataset synthetic --quick --out robust/quick
 
 What is measured and how: :mod:`prjax.robustness`. Writes ``robustness.md``, ``robustness.json``
-and PNG plots into ``--out``.
+and PNG plots into ``--out`` (checked first: report files there that it did not write are replaced only
+with ``--overwrite``).
 """
 from __future__ import annotations
 
@@ -27,6 +28,9 @@ def build_parser():
     p.add_argument("--dataset", choices=tuple(DATASET_DEFAULTS), help="evaluation data (None = the config's)")
     p.add_argument("--data_path", type=cli.path, help="dataset root (nyu, kitti) or frame folder (folder)")
     p.add_argument("--out", type=cli.path, required=True, help="output folder of the report")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace report files in --out that prjax robustness did not write (its own are always "
+                        "replaced)")
     p.add_argument("--quick", action="store_true",
                    help="smoke run: 2 frames and a subset of the settings (densities 5/50/500/5000, every 2nd and "
                         "4th ring, 5 %% outliers, 5 %% noise)")
@@ -57,7 +61,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         run_robustness(ck, args.out, dataset=args.dataset, data_path=args.data_path, height=args.height,
                        width=args.width, quick=args.quick, max_frames=args.max_frames, seed=args.seed,
                        lidar=args.lidar, baselines=tuple(b for b in args.baselines.split(",") if b),
-                       depth_scale=args.depth_scale, command=command, verbose=not args.quiet)
+                       depth_scale=args.depth_scale, command=command, verbose=not args.quiet,
+                       overwrite=args.overwrite)
         return 0
 
     return cli.run(body, build_parser(), argv)
