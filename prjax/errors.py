@@ -51,6 +51,10 @@ class OutputError(PRJaxError, OSError):
     """A run output (log, picture, prediction) could not be written: disk full, permission denied, a bad path."""
 
 
+class FolderBusyError(PRJaxError, OSError):
+    """An output folder is being written by another running command (predict's ``--out``)."""
+
+
 class WorkdirBusyError(PRJaxError, OSError):
     """The work directory is in use by another running training (its lock names the process)."""
 

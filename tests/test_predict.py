@@ -662,3 +662,36 @@ def test_write_text_atomic_leaves_no_temporary_on_failure(tmp_path, monkeypatch)
         write_text_atomic(target, "{}")
     monkeypatch.undo()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["predictions.json"] and target.read_text() == "earlier"
+
+
+HOLD_FOLDER = """
+import sys, time
+sys.path.insert(0, sys.argv[2])
+from prjax.checkpoint import folder_lock
+with folder_lock(sys.argv[1], "busy"):
+    print("locked", flush=True)
+    time.sleep(120)
+"""
+
+
+def test_a_second_predict_into_one_folder_is_refused(tiny_workdir, tmp_path, capsys):
+    """Issue 53, item 6: while another predict writes --out (its folder lock held), a second one is refused in
+    one line and writes nothing there; once the holder has died, the folder is free."""
+    root = small_frames(tmp_path / "in")
+    out = tmp_path / "out"
+    out.mkdir()
+    args = ["--checkpoint", tiny_workdir, "--rgb", root / "rgb", "--sparse", root / "sparse", "--out", out, "--quiet"]
+    holder = subprocess.Popen([sys.executable, "-c", HOLD_FOLDER, str(out), str(REPO)], stdout=subprocess.PIPE,
+                              text=True)
+    try:
+        assert holder.stdout.readline().strip() == "locked"
+        code, _, err = run_main(args, capsys)
+        assert code == 2 and err.count("\n") == 1, err
+        assert err.startswith(f"error: the output folder {out} is in use by another prjax predict"), err
+        assert list(out.iterdir()) == []
+    finally:
+        holder.kill()
+        holder.wait(timeout=30)
+    code, _, err = run_main(args, capsys)
+    assert code == 0, err
+    assert len(json.loads((out / "predictions.json").read_text())["frames"]) == 2

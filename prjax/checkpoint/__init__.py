@@ -45,7 +45,8 @@ the Flax module and its variables, checked against the network the config descri
 One module per job (docs/design.md); every public name is importable from ``prjax.checkpoint``:
 
 * :mod:`~prjax.checkpoint.layout`    -- the files of a work directory, config.json, step folders, shipped models;
-* :mod:`~prjax.checkpoint.lock`      -- :class:`WorkdirLock`, one training per work directory;
+* :mod:`~prjax.checkpoint.lock`      -- :class:`WorkdirLock`, one training per work directory; :func:`folder_lock`,
+  one writer per output folder (predict's ``--out``);
 * :mod:`~prjax.checkpoint.integrity` -- :func:`check_tree`, the SHA-256 checksums;
 * :mod:`~prjax.checkpoint.schema`    -- the model settings of a checkpoint, :func:`model_differences`,
   what a resumed run may change;
@@ -63,7 +64,7 @@ from prjax.checkpoint.integrity import CHECKSUM_KEY, check_tree, tree_checksum, 
 from prjax.checkpoint.layout import (CONFIG_CHANGES_FILE, CONFIG_FILE, PRETRAINED_DIR, STEP_FOLDERS, finished_steps,
                                     is_shipped, load_config_dict, pretrained_names, record_config_changes,
                                     resolve_checkpoint, save_config)
-from prjax.checkpoint.lock import LOCK_FILE, WorkdirLock
+from prjax.checkpoint.lock import LOCK_FILE, WorkdirLock, folder_lock
 from prjax.checkpoint.reports import CheckpointWarning
 from prjax.checkpoint.schema import (ADDED_MODEL_FIELDS, COMPATIBLE_MODEL_FIELDS, MODEL_KEY, RESUME_FIXED_FIELDS,
                                     check_resume_compatible, config_differences, model_differences, model_settings)
@@ -75,7 +76,7 @@ __all__ = [
     "CONFIG_FILE", "CONFIG_CHANGES_FILE", "PRETRAINED_DIR", "STEP_FOLDERS", "finished_steps", "is_shipped",
     "load_config_dict", "pretrained_names", "record_config_changes", "resolve_checkpoint", "save_config",
     # lock
-    "LOCK_FILE", "WorkdirLock",
+    "LOCK_FILE", "WorkdirLock", "folder_lock",
     # integrity
     "CHECKSUM_KEY", "check_tree", "tree_checksum", "verify_checksum", "with_checksum",
     # schema

@@ -1,6 +1,8 @@
-"""One training per work directory: :class:`WorkdirLock` (``workdir/train.lock``, naming its holder)."""
+"""One training per work directory: :class:`WorkdirLock` (``workdir/train.lock``, naming its holder); one writer per
+output folder: :func:`folder_lock` (predict's ``--out``)."""
 from __future__ import annotations
 
+import contextlib
 import errno
 import json
 import logging
@@ -10,7 +12,7 @@ import sys
 import time
 import warnings
 
-from prjax.errors import OutputError, PRJaxWarning, WorkdirBusyError
+from prjax.errors import FolderBusyError, OutputError, PRJaxWarning, WorkdirBusyError
 from prjax.paths import absolute
 
 log = logging.getLogger(__name__)
@@ -88,3 +90,30 @@ class WorkdirLock:
 def _warn_unlocked(path, why: str) -> None:
     warnings.warn(f"cannot lock {path} ({why}): a second training in this work directory would not be refused",
                   PRJaxWarning, stacklevel=3)
+
+
+@contextlib.contextmanager
+def folder_lock(folder, busy: str):
+    """Within: an exclusive ``fcntl.flock`` on the folder itself (nothing is written into it; the kernel
+    releases it when the process exits in any way). Held by another process: :class:`FolderBusyError` with
+    the message ``busy``. Without ``fcntl`` or on a filesystem without locks: unlocked, with a warning."""
+    path = absolute(folder)
+    try:
+        import fcntl  # noqa: PLC0415 -- POSIX only
+        fd = os.open(path, os.O_RDONLY)
+    except (ImportError, OSError) as e:
+        warnings.warn(f"cannot lock {path} ({e}): a second run writing this folder would not be refused",
+                      PRJaxWarning, stacklevel=3)
+        yield
+        return
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as e:
+            if e.errno in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
+                raise FolderBusyError(busy) from None
+            warnings.warn(f"cannot lock {path} ({e}): a second run writing this folder would not be refused",
+                          PRJaxWarning, stacklevel=3)
+        yield
+    finally:
+        os.close(fd)               # releases the lock

@@ -66,7 +66,9 @@ Predict knows its own files by two marks: ``predictions.json`` lists (``"files"`
 it wrote in the folder (each frame's files before they are written, carried over from earlier runs), and
 every PNG it writes carries the tEXt chunk ``Software: prjax predict`` (ignored by image
 readers; the KITTI layout has no predictions.json). Re-running into an earlier output folder
-needs no ``--overwrite``.
+needs no ``--overwrite``. One predict at a time writes a folder (:func:`prjax.checkpoint.folder_lock`, a lock on
+the folder itself, freed when its process dies): a second is refused in one line
+(:class:`~prjax.errors.FolderBusyError`), and the folder is checked again once the lock is held.
 
 Interruptions: SIGINT / SIGTERM (:class:`~prjax.errors.StopSignals`) finish the frame being predicted,
 then ``predictions.json`` lists exactly the frames and files written (``"complete": false``) and the

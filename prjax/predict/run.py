@@ -14,6 +14,7 @@ import numpy as np
 from prjax import baselines as bl
 from prjax import depth as depth_lib
 from prjax import viz
+from prjax.checkpoint import folder_lock
 from prjax.data.pipeline import Holdout
 from prjax.data.sparse import holdout_unscored
 from prjax.errors import Interrupted, OutputError, StopSignals, UsageError
@@ -52,25 +53,27 @@ def predict_frames(ck, frames, out_dir, *, depth_scale: float = 256.0, kitti_sub
     out = absolute(out_dir)
     outputs = output_names(frames, kitti_submission=kitti_submission, panels=panels, ply=ply)
     names = _frame_names(outputs)
-    earlier = check_out_dir(frames, out, kitti_submission=kitti_submission, panels=panels, overwrite=overwrite,
-                            ply=ply)
+    out_args = dict(kitti_submission=kitti_submission, panels=panels, overwrite=overwrite, ply=ply)
+    check_out_dir(frames, out, **out_args)             # before reading the frames: a bad --out stops at once
     samples, stats = _load_frames(frames, depth_scale, holdout)
     ks = read_frame_intrinsics(intrinsics, frames) if ply else [None] * len(frames)
     head = {"checkpoint": str(ck.path), "step": ck.step, "depth_png_scale": 256.0, "min_confidence": min_confidence,
             "depth_scale": float(depth_scale), "holdout": float(holdout) or None,
             "intrinsics": str(absolute(intrinsics)) if ply else None}
-    done = {} if kitti_submission else finished_earlier(out, head, frames, names, outputs, say)
-    listing = _Listing(out, head, kitti_submission, records=[done[n] for n in names if n in done],
-                       written=set(earlier) | {f for fs, n in zip(outputs, names) if n in done for f in fs})
     fn = inference_fn(ck.config.model)
     options = dict(is_pr=ck.name == "prnet", kitti_submission=kitti_submission, panels=panels,
                    min_confidence=min_confidence, holdout=holdout, say=say)
+    with _locked(out):       # one predict per folder; checked again under the lock (a run that finished meanwhile)
+        earlier = check_out_dir(frames, out, **out_args)
+        done = {} if kitti_submission else finished_earlier(out, head, frames, names, outputs, say)
+        listing = _Listing(out, head, kitti_submission, records=[done[n] for n in names if n in done],
+                           written=set(earlier) | {f for fs, n in zip(outputs, names) if n in done for f in fs})
 
-    def predict(i):
-        return _predict_frame(ck, fn, _WARM.setdefault(id(fn), set()), frames[i], samples[i], stats[i], names[i],
-                              out, listing.written.add, K=ks[i], **options)
+        def predict(i):
+            return _predict_frame(ck, fn, _WARM.setdefault(id(fn), set()), frames[i], samples[i], stats[i],
+                                  names[i], out, listing.written.add, K=ks[i], **options)
 
-    stopped = _predict_all(listing, [i for i, n in enumerate(names) if n not in done], outputs, names, predict)
+        stopped = _predict_all(listing, [i for i, n in enumerate(names) if n not in done], outputs, names, predict)
     if stopped is not None:
         n_rec = len(listing.records)
         where = (f"{PREDICTIONS_FILE} in {out} lists the {n_rec} frame(s) written; run the same command to "
@@ -80,6 +83,19 @@ def predict_frames(ck, frames, out_dir, *, depth_scale: float = 256.0, kitti_sub
                           exit_code=128 + int(stopped))
     say(f"wrote {len(listing.records) - len(done)} frame(s) to {out}")
     return listing.records
+
+
+@contextlib.contextmanager
+def _locked(out: pathlib.Path):
+    """Within: ``out`` exists and is locked (:func:`prjax.checkpoint.folder_lock`); another predict writing it:
+    :class:`~prjax.errors.FolderBusyError`, one line."""
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise OutputError(f"cannot create the output folder {out}: {e}") from e
+    with folder_lock(out, f"the output folder {out} is in use by another prjax predict: wait for it to finish, "
+                          "or choose another --out"):
+        yield
 
 
 def _frame_names(outputs) -> list[str]:
