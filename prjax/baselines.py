@@ -35,9 +35,12 @@ import scipy.interpolate
 import scipy.spatial
 import threadpoolctl
 
+from prjax.errors import UsageError
+
 __all__ = [
     "BASELINES",
     "LABELS",
+    "check_methods",
     "classical_fill",
     "diamond_kernel",
     "fill_batch",
@@ -365,6 +368,19 @@ BASELINES: dict[str, Callable[..., np.ndarray]] = {
 }
 LABELS = {"linear": "linear interpolation", "classical": "classical fill (IP-Basic)",
           "nearest": "nearest neighbour", "mean_sparse": "mean sparse (constant)"}
+
+
+def check_methods(names) -> tuple[str, ...]:
+    """``--baselines`` as given (a sequence of keys) -> a tuple; a :class:`UsageError` for an unknown key or
+    one named twice (each would be scored, and counted, twice)."""
+    names = tuple(names)
+    unknown = [b for b in names if b not in BASELINES]
+    if unknown:
+        raise UsageError(f"unknown baselines {unknown}; expected some of {tuple(BASELINES)}")
+    twice = sorted({b for b in names if names.count(b) > 1})
+    if twice:
+        raise UsageError(f"--baselines names {', '.join(twice)} more than once; name each baseline once")
+    return names
 
 
 def fill_batch(sparse, method: str = "classical", **kwargs) -> np.ndarray:

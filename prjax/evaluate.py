@@ -261,7 +261,7 @@ def evaluate(cfg, checkpoint: Checkpoint | None = None, *, regression: Checkpoin
     ``name``, ``num_valid`` and the metrics in table units; None without valid gt).
     """
     say = print if verbose else (lambda *a, **k: None)
-    _check_arguments(baselines, batch_size, max_images, regression)
+    _check_arguments(baselines, batch_size, max_images, regression, checkpoint)
     if out_dir is not None:
         check_out_dir(absolute(out_dir))         # before the evaluation, not after it
     u = table_units(cfg.data, cfg.model, units)
@@ -293,10 +293,11 @@ def evaluate(cfg, checkpoint: Checkpoint | None = None, *, regression: Checkpoin
     return results
 
 
-def _check_arguments(baselines, batch_size, max_images, regression) -> None:
-    unknown = [b for b in baselines if b not in BASELINE_METHODS]
-    if unknown:
-        raise UsageError(f"unknown baselines {unknown}; expected some of {BASELINE_METHODS}")
+def _check_arguments(baselines, batch_size, max_images, regression, checkpoint) -> None:
+    bl.check_methods(baselines)
+    if checkpoint is None and regression is None and not baselines:
+        raise UsageError("no method to evaluate: name a network (--checkpoint, --regression_checkpoint) or some "
+                         f"learning-free baselines (--baselines, from {','.join(BASELINE_METHODS)})")
     if batch_size < 1:
         raise UsageError(f"--batch_size must be >= 1, got {batch_size}")
     if not (isinstance(max_images, (int, np.integer)) and max_images >= 0):

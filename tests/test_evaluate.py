@@ -374,3 +374,29 @@ def test_holdout_on_real_lidar_scans(realdata, tmp_path, capsys):
     expect = 1000 * float(np.sqrt(np.mean((lin[g > 0] - g[g > 0]) ** 2)))
     assert res["methods"]["linear"]["per_image"][1]["rmse"] == pytest.approx(expect, rel=1e-4)
     assert res["methods"]["nearest"]["aggregate"]["rmse"] > res["methods"]["linear"]["aggregate"]["rmse"]
+
+
+def test_a_repeated_baseline_or_no_method_at_all_is_refused(tmp_path, capsys):
+    """Issue 53, items 7-8: --baselines linear,linear scored every frame twice (6 frames said for 3); no method at
+    all blamed the frames' ground truth. Both are one line before any frame is read; 3 distinct frames count 3."""
+    import cv2
+
+    root = tmp_path / "frames"
+    for d in ("image", "sparse", "gt"):
+        (root / d).mkdir(parents=True)
+    rng = np.random.default_rng(0)
+    for name in ("a", "b", "c"):
+        cv2.imwrite(str(root / "image" / f"{name}.png"), rng.integers(0, 255, (16, 16, 3), np.uint8))
+        cv2.imwrite(str(root / "sparse" / f"{name}.png"),
+                    np.where(rng.random((16, 16)) < 0.3, 512, 0).astype(np.uint16))
+        cv2.imwrite(str(root / "gt" / f"{name}.png"), np.full((16, 16), 512, np.uint16))
+    args = ["--baselines_only", "--dataset", "folder", "--data_path", str(root), "--out", str(tmp_path / "o")]
+    code, _, err = run_main(args + ["--baselines", "linear,nearest,linear"], capsys)
+    assert code == 2 and err == "error: --baselines names linear more than once; name each baseline once\n", err
+    code, _, err = run_main(args + ["--baselines", ""], capsys)
+    assert code == 2 and err.startswith("error: no method to evaluate: name a network") and "ground truth" not in err
+    assert not (tmp_path / "o").exists()
+    code, out, err = run_main(args + ["--baselines", "linear"], capsys)
+    assert code == 0, err
+    m = json.loads((tmp_path / "o" / "metrics.json").read_text())["methods"]["linear"]
+    assert m["num_images_with_gt"] == 3 and [r["name"] for r in m["per_image"]] == ["a", "b", "c"]

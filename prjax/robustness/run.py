@@ -92,9 +92,7 @@ def run_robustness(checkpoint, out_dir, *, dataset: str | None = None, data_path
     say = print if verbose else (lambda *a, **k: None)
     out = check_out_dir(out_dir, overwrite)
     st = (settings or (QUICK if quick else FULL)).check()
-    unknown = [b for b in baselines if b not in bl.BASELINES]
-    if unknown:
-        raise UsageError(f"unknown baselines {unknown}; expected some of {tuple(bl.BASELINES)}")
+    baselines = bl.check_methods(baselines)
     ck = checkpoint if isinstance(checkpoint, Checkpoint) else load_checkpoint(checkpoint)
     cfg = ev.prepare_data_config(copy.deepcopy(ck.config), dataset, data_path, height, width,
                                  depth_scale=depth_scale)
