@@ -73,7 +73,8 @@ def add_checkpoint_arguments(p: argparse.ArgumentParser, required: bool = True) 
     p.add_argument("--which", default="best", choices=("best", "latest"),
                    help="for a work directory: the best-validation or the latest checkpoint")
     p.add_argument("--config", type=path,
-                   help="config file (configs/*.py); default: the config.json saved by training. Any field can "
+                   help="config file, or a shipped config by name (nyu, configs/nyu.py); default: the config.json "
+                        "saved by training. Any field can "
                         "be overridden with --config.<field>=value (without --config: the saved config's "
                         "data and evaluation fields; the checkpoint fixes the model)")
 

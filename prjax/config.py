@@ -37,18 +37,57 @@ from prjax.model import MODELS, PRIOR_FILLS
 from prjax.prior import PRIORS
 from prjax.paths import absolute, not_found
 
-CONFIG_DIR = pathlib.Path(__file__).resolve().parents[1] / "configs"
+
+
+def _config_dir() -> pathlib.Path:
+    """Where the shipped configs are: the package data ``prjax/configs/`` of a regular install or wheel
+    (pyproject.toml maps the repository's ``configs/`` there, as it maps ``pretrained/``), else
+    ``<repository>/configs/`` when prjax runs from its source tree (a checkout or an editable install)."""
+    package = pathlib.Path(__file__).resolve().parent
+    installed, source = package / "configs", package.parent / "configs"
+    if installed.is_dir() or not (package.parent / "pyproject.toml").is_file():
+        return installed
+    return source
+
+
+CONFIG_DIR = _config_dir()
 
 SPARSE_MODES = ("uniform", "lidar", "given")
 PARALLEL_MODES = ("pmap", "sharding")
 DTYPES = ("float32", "bfloat16", "float16")
 
 
-def load_config_module(path) -> types.ModuleType:
-    """Import a config file (``configs/*.py`` or a user's) as a module."""
+def config_names() -> list[str]:
+    """The names of the shipped configs (``--config NAME``): the files of :data:`CONFIG_DIR`."""
+    return sorted(f.stem for f in CONFIG_DIR.glob("*.py") if not f.name.startswith("_")) if CONFIG_DIR.is_dir() else []
+
+
+def resolve_config_path(path) -> pathlib.Path:
+    """A config file as given: the file when it is there; else a shipped config by name from any directory,
+    spelt ``NAME``, ``NAME.py`` or ``configs/NAME.py`` (relative, or absolute below the current directory as the
+    command lines make every path): ``CONFIG_DIR/NAME.py``. A local file of that name wins."""
     p = absolute(path)
+    if p.exists():
+        return p
+    rel = pathlib.PurePath(path)
+    if rel.is_absolute():
+        try:
+            rel = rel.relative_to(absolute("."))
+        except ValueError:
+            return p
+    parts = rel.parts[1:] if rel.parts[:1] == ("configs",) else rel.parts
+    if len(parts) == 1 and rel.suffix in ("", ".py"):
+        cand = CONFIG_DIR / f"{pathlib.PurePath(parts[0]).stem}.py"
+        if cand.is_file():
+            return cand
+    return p
+
+
+def load_config_module(path) -> types.ModuleType:
+    """Import a config file (``configs/*.py``, a shipped one by name, or a user's) as a module."""
+    p = resolve_config_path(path)
     if not p.is_file():
-        raise ConfigError(not_found(p, "config file"))
+        raise ConfigError(not_found(p, "config file") + f" (shipped configs: {', '.join(config_names())})")
     spec = importlib.util.spec_from_file_location(f"prjax_cfg_{p.stem}", p)
     mod = importlib.util.module_from_spec(spec)
     try:
@@ -61,11 +100,9 @@ def load_config_module(path) -> types.ModuleType:
 
 
 def load_config_file(path) -> ml_collections.ConfigDict:
-    """``get_config()`` of a config file; a bare name such as ``"nyu"`` means ``configs/nyu.py``."""
-    p = pathlib.Path(path)
-    if p.suffix != ".py" and not p.exists() and len(p.parts) == 1:
-        p = CONFIG_DIR / f"{p}.py"
-    p = absolute(p)
+    """``get_config()`` of a config file; a bare name such as ``"nyu"`` means the shipped ``configs/nyu.py``
+    (:func:`resolve_config_path`)."""
+    p = resolve_config_path(path)
     mod = load_config_module(p)
     try:
         cfg = mod.get_config()

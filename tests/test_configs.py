@@ -161,3 +161,25 @@ def test_a_broken_config_file_is_one_line_naming_the_file(tmp_path, capsys, body
         assert code == 2 and len(lines) == 1, err
         assert lines[0].startswith(f"error: config file {f}: {problem}"), err
     assert not (tmp_path / "w").exists()
+
+
+def test_a_shipped_config_is_found_by_name_from_any_folder(tmp_path, capsys, monkeypatch):
+    """Issue 53, item 3: ``--config nyu``, ``nyu.py`` or ``configs/nyu.py`` from a folder that has no configs/
+    is the shipped file (a regular install: the package data prjax/configs/); a local file of that name wins; an
+    unknown name is one line listing the shipped configs."""
+    from prjax import config as config_lib
+    monkeypatch.chdir(tmp_path)
+    shipped = config_lib.CONFIG_DIR / "nyu.py"
+    assert shipped == REPO / "configs" / "nyu.py"                   # the source tree: its own configs/
+    for spelling in ("nyu", "nyu.py", "configs/nyu.py", tmp_path / "configs" / "nyu.py"):
+        assert config_lib.resolve_config_path(spelling) == shipped, spelling
+    assert load_config_file(tmp_path / "nyu").data.dataset == "nyu"
+    assert set(CONFIGS) | {"study", "finetune_lidar"} <= set(config_lib.config_names())
+    (tmp_path / "configs").mkdir()
+    (tmp_path / "configs" / "nyu.py").write_text("from configs_of_mine import nothing\n")
+    assert config_lib.resolve_config_path("configs/nyu.py") == tmp_path / "configs" / "nyu.py"   # a local file wins
+    code, _, err = call_main(train_cli.main, ["--config", "nosuch", "--workdir", "w"], capsys)
+    assert code == 2 and err.startswith(f"error: config file not found: {tmp_path / 'nosuch'} (shipped configs: ")
+    assert "synthetic_tiny" in err and err.count("\n") == 1 and not (tmp_path / "w").exists()
+    code, _, err = call_main(train_cli.main, ["--config", "nyu", "--workdir", "w"], capsys)
+    assert code == 2 and "data.path is empty" in err                  # the shipped nyu.py, loaded and validated

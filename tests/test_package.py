@@ -116,8 +116,8 @@ def test_pyproject_lists_every_package():
     repo = pathlib.Path(__file__).resolve().parents[1]
     cfg = tomllib.loads((repo / "pyproject.toml").read_text())["tool"]["setuptools"]
     found = {".".join(p.parent.relative_to(repo).parts) for p in (repo / "prjax").rglob("__init__.py")}
-    assert set(cfg["packages"]) == found | {"prjax.pretrained"}
-    assert cfg["package-dir"] == {"prjax.pretrained": "pretrained"}
+    assert set(cfg["packages"]) == found | {"prjax.pretrained", "prjax.configs"}
+    assert cfg["package-dir"] == {"prjax.pretrained": "pretrained", "prjax.configs": "configs"}
 
 
 def test_no_submodule_imports_its_own_package():

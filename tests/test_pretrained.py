@@ -144,3 +144,16 @@ def test_a_regular_install_finds_the_shipped_model_from_any_folder(tmp_path):
     r = run(*predict, "--checkpoint", "indoor", "--out", "pred3")
     assert r.returncode == 2 and f"{elsewhere / 'indoor'} is not a prjax checkpoint" in r.stderr, r.stderr
     assert sorted((p.relative_to(installed), p.stat().st_mtime_ns) for p in installed.rglob("*")) == before
+
+    # the configs are package data too (issue 53, item 3): found by name, or spelt configs/NAME.py, from here
+    configs = pathlib.Path(purelib) / "prjax" / "configs"
+    assert {p.name for p in (repo / "configs").glob("*.py")} <= {p.name for p in configs.glob("*.py")}
+    r = run(py, "-c", "from prjax.config import CONFIG_DIR, load_config_file as l; "
+                      "print(CONFIG_DIR, l('synthetic_tiny').data.height, l('configs/nyu.py').data.dataset)")
+    assert r.returncode == 0 and r.stdout.split() == [str(configs), "64", "nyu"], r.stdout + r.stderr[-3000:]
+    r = run(venv / "bin" / "prjax-train", "--config.data.no_such_field=1")          # the default config, loaded
+    assert r.returncode == 2 and "no_such_field" in r.stderr and "not found" not in r.stderr, r.stderr
+    r = run(venv / "bin" / "prjax-train", "--config", "configs/nyu.py", "--workdir", "w")
+    assert r.returncode == 2 and "data.path is empty" in r.stderr, r.stderr
+    r = run(py, "-m", "prjax.study", "--quick", "--steps", "-1")                     # configs/study.py, loaded
+    assert r.returncode == 2 and "--steps must be >= 0 (0 = configs/study.py's" in r.stderr, r.stderr

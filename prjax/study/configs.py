@@ -6,18 +6,19 @@ import copy
 import os
 import pathlib
 
-from prjax.config import load_config_module
+from prjax.config import CONFIG_DIR, load_config_module
 from prjax.study.variants import Variant
 
-__all__ = ["DEFAULT_REALDATA", "REPO", "apply_quick", "eval_config", "load_study_config", "variant_config"]
+__all__ = ["DEFAULT_REALDATA", "REPO", "SOURCE_TREE", "apply_quick", "eval_config", "load_study_config", "variant_config"]
 
 REPO = pathlib.Path(__file__).resolve().parents[2]
+SOURCE_TREE = (REPO / "pyproject.toml").is_file()     # a checkout or editable install (not site-packages)
 DEFAULT_REALDATA = pathlib.Path(os.environ.get("PRJAX_REALDATA", REPO.parent / "shared" / "realdata"))
 
 
 def load_study_config():
     """(base training config, study settings) of ``configs/study.py``."""
-    mod = load_config_module(REPO / "configs" / "study.py")
+    mod = load_config_module(CONFIG_DIR / "study.py")
     return mod.get_config(), mod.get_study_settings()
 
 

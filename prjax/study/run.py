@@ -15,7 +15,7 @@ from prjax.config import config_to_dict
 from prjax.errors import Interrupted, RunsFailedError, UsageError
 from prjax.paths import absolute
 from prjax.study.aggregate import compare, summarize
-from prjax.study.configs import REPO, apply_quick, eval_config, load_study_config
+from prjax.study.configs import REPO, SOURCE_TREE, apply_quick, eval_config, load_study_config
 from prjax.study.plots import plot_rmse, plot_training_curves, save_baseline_panel, save_sample_panel
 from prjax.study.real import evaluate_real, real_data_sets
 from prjax.study.report import settings_lines, write_report
@@ -33,9 +33,10 @@ def say(*a) -> None:
 
 
 def output_paths(out: str | None, report: str | None, *, quick: bool) -> tuple[pathlib.Path, pathlib.Path]:
-    """The artefact folder and the report path; a --quick run defaults to its own folder and report."""
+    """The artefact folder and the report path; a --quick run defaults to its own folder and report, and so does
+    a regular install (no repository whose STUDY.md to replace)."""
     out_p = absolute(out or ("study_out/quick" if quick else "study_out"))
-    report_p = absolute(report) if report else (out_p / "STUDY.md" if quick else REPO / "STUDY.md")
+    report_p = absolute(report) if report else (out_p / "STUDY.md" if quick or not SOURCE_TREE else REPO / "STUDY.md")
     return out_p, report_p
 
 

@@ -41,7 +41,8 @@ DEFAULT_CONFIG = CONFIG_DIR / "synthetic_tiny.py"
 def build_parser():
     p = cli.parser("train.py", __doc__.split("\n\n")[0])
     p.add_argument("--config", type=cli.path, default=DEFAULT_CONFIG,
-                   help="config file (a get_config() module in configs/); override fields with "
+                   help="config file (a get_config() module), or a shipped config by name from any directory "
+                        "(nyu, or configs/nyu.py: prjax.config.CONFIG_DIR); override fields with "
                         "--config.<field>=value")
     p.add_argument("--workdir", type=cli.path, default=None,
                    help="run directory (checkpoints, logs, plots); default runs/<config name>")
