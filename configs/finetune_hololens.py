@@ -10,7 +10,7 @@ neighbour of a training frame). Holes are no measurement: no point is drawn ther
 metric counts them.
 
 Your own sensor: a folder with ``rgb/`` (or ``image/``) and ``gt/`` depth PNGs (or .npy metres) and a
-``K.txt``; point this config at it and name your split (README, "Fine-tune on your own sensor"):
+``K.txt``; point this config at it and name your split (docs/finetuning.md, "An RGB-D sensor"):
 
     python train.py --config configs/finetune_hololens.py --config.data.path=/data/mysensor \\
         --config.data.train_frames=0000-0899 --config.data.val_frames=1000-1099 --workdir runs/mysensor

@@ -12,7 +12,7 @@ whole (``data.val_whole_frames``: the frames and numbers evaluate.py gives, so `
 
 What held-out points cannot teach: they lie on the input's own scan lines, so the network is never scored
 between the lines or where the LiDAR never reaches, and a scan's own errors (points that show through near
-edges from the LiDAR's viewpoint) are targets too (README, "Learning from scans alone").
+edges from the LiDAR's viewpoint) are targets too (docs/finetuning.md, "Learning from scans alone").
 
 Your own rig: a folder with ``rgb/`` (or ``image/``), ``sparse/`` (16-bit PNGs or .npy metres; the scans
 projected into the camera) and, optionally, ``K.txt``:

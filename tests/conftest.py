@@ -20,7 +20,7 @@ jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 REALDATA = pathlib.Path(os.environ.get("PRJAX_REALDATA", REPO.parent / "shared" / "realdata"))
 
 
-# Test files by measured cost, heaviest first (README, Tests). Under pytest-xdist a file runs whole on one
+# Test files by measured cost, heaviest first (docs/install.md, "The test suite"). Under pytest-xdist a file runs whole on one
 # worker (its module and session fixtures are built once there), and handing out the long files first keeps
 # both workers busy to the end (longest processing time first). Files not named keep their order, after these.
 HEAVY_FIRST = ("test_study.py", "test_train.py", "test_distributed.py", "test_cli.py", "test_model.py",

@@ -334,6 +334,8 @@ def doc_commands(doc: Doc) -> tuple[list[Command], list[str]]:
         for i, line in logical_lines(lines):
             cmds += find_commands(tokens(line), f"{doc.path.name}:{start + i}")
     for n, line in doc.prose:
+        if line.startswith("#"):        # a heading names a tool, it is no command line
+            continue
         for span in _inline_spans(line):
             where = f"{doc.path.name}:{n}"
             found = find_commands(tokens(span), where)

@@ -185,15 +185,15 @@ def test_onnx_inputs_runs_predicts_unit_checks_on_sparse(bad, message):
     assert "\n" not in str(e.value)
 
 
-def _readme_onnx_snippet() -> str:
-    text = (pathlib.Path(__file__).resolve().parents[1] / "README.md").read_text()
+def _docs_onnx_snippet() -> str:
+    text = (pathlib.Path(__file__).resolve().parents[1] / "docs" / "deploy.md").read_text()
     blocks = [b.split("```", 1)[0] for b in text.split("```python\n")[1:]]
     (snippet,) = [b for b in blocks if "onnx_outputs(" in b]
     return snippet
 
 
-def test_the_readme_onnx_runtime_example_runs_as_written(monkeypatch):
-    """The README's ONNX Runtime example, with the shipped settings' metadata and a stand-in session (no export):
+def test_the_docs_onnx_runtime_example_runs_as_written(monkeypatch):
+    """The ONNX Runtime example of docs/deploy.md, with the shipped settings' metadata and a stand-in session (no export):
     the call pattern of onnx_inputs / onnx_outputs works and the outputs come back at the frame size."""
     import sys
     import types
@@ -218,7 +218,7 @@ def test_the_readme_onnx_runtime_example_runs_as_written(monkeypatch):
     monkeypatch.setitem(sys.modules, "onnxruntime", types.SimpleNamespace(InferenceSession=Session))
     monkeypatch.setattr(export_lib, "read_onnx_metadata", lambda path: meta)
     env: dict = {}
-    exec(compile(_readme_onnx_snippet(), "README.md", "exec"), env)
+    exec(compile(_docs_onnx_snippet(), "docs/deploy.md", "exec"), env)
     assert seen["feeds"] == {"rgb": (1, 192, 256, 3), "sparse": (1, 192, 256, 1), "prior": (1, 192, 256, 1)}
     assert env["depth"].shape == env["confidence"].shape == (1, 480, 640, 1)
 
