@@ -11,7 +11,8 @@ For each command line in a code block (and each inline code span that is a comma
   checkpoint lets them override), and its value parses as that field's type;
 * every config file and repository path it names exists (``configs/...``, ``pretrained/...``, scripts).
 
-Every relative link and ``#anchor`` of those files resolves (GitHub's heading-anchor rules). Line
+Every relative link and ``#anchor`` of those files resolves (GitHub's heading-anchor rules), and every
+``PRJAX_*`` environment variable they name is read somewhere in prjax/. Line
 continuations (``\\``), comments (``#``) and placeholders (``...``, ``[optional args]``, UPPER-CASE values,
 ``<name>``) are handled. The checker is tested on small bad snippets too (a renamed flag fails).
 """
@@ -345,9 +346,22 @@ def doc_commands(doc: Doc) -> tuple[list[Command], list[str]]:
     return cmds, problems
 
 
+@functools.cache
+def _library_source(root: pathlib.Path = REPO) -> str:
+    return "\n".join(p.read_text() for p in sorted((root / "prjax").rglob("*.py")))
+
+
+def check_environment_variables(doc: Doc) -> list[str]:
+    """Every ``PRJAX_*`` environment variable a page names is read somewhere in prjax/."""
+    text = "\n".join([line for _, line in doc.prose] + [line for _, _, lines in doc.blocks for line in lines])
+    return [f"{doc.path.name}: the environment variable {v} is not read anywhere in prjax/"
+            for v in sorted(set(re.findall(r"\bPRJAX_[A-Z0-9_]*[A-Z0-9]", text))) if v not in _library_source()]
+
+
 def check_doc(doc: Doc) -> list[str]:
     cmds, problems = doc_commands(doc)
-    return problems + [p for c in cmds for p in check_command(c)] + check_links(doc)
+    return (problems + [p for c in cmds for p in check_command(c)] + check_links(doc)
+            + check_environment_variables(doc))
 
 
 # ============================================================================ the tests
@@ -387,6 +401,7 @@ def _problems(snippet: str, name: str = "snippet.md") -> list[str]:
     ("See [training](nonesuch.md).", "nonesuch.md does not exist"),
     ("See [the design](design.md#no-such-heading).", "no heading with the anchor #no-such-heading"),
     ("# A title\n\nSee [below](#nope).", "no heading with the anchor #nope"),
+    ("Set `PRJAX_NONESUCH=1` to see more.", "PRJAX_NONESUCH is not read anywhere"),
 ])
 def test_the_checker_fails_on_a_stale_snippet(snippet, expected):
     problems = _problems(snippet)
