@@ -460,3 +460,11 @@ def test_a_renamed_flag_fails_the_check_of_the_real_docs(monkeypatch):
 ])
 def test_github_anchor_rules(heading, anchor):
     assert github_anchor(heading) == anchor
+
+
+def test_the_readme_set_up_commands_are_the_ones_ci_runs_verbatim():
+    """.ci/run runs the README's two set-up commands as they are written there: the same lines, in order."""
+    readme = parse_markdown((REPO / "README.md").read_text(), REPO / "README.md")
+    documented = [line for _, _, lines in readme.blocks for line in lines if line.startswith("python3 -m venv .venv")]
+    ci = [line for line in (REPO / ".ci" / "run").read_text().splitlines() if line.startswith("python3 -m venv .venv")]
+    assert len(documented) == 2 and documented == ci
