@@ -26,7 +26,7 @@ from prjax.recording.projection import COUNT_KEYS
 
 COLUMNS = ("name", "image", "cloud") + COUNT_KEYS + ("show_through", "dt_s")
 HEADER = "# prjax.project frames (tab-separated): " + "\t".join(COLUMNS)
-OWN = ("rgb", "sparse", "intrinsics", "K.txt", "frames.txt")
+OWN = ("rgb", "sparse", "gt", "intrinsics", "K.txt", "frames.txt", "accumulate.txt")
 
 
 def _inside(a: pathlib.Path, b: pathlib.Path) -> bool:
@@ -75,14 +75,23 @@ class Writer:
             raise OutputError(f"{path}: cannot be written (cv2.imwrite failed: disk full or no permission?)")
         return tmp
 
-    def write(self, name: str, rgb: np.ndarray, encoded: np.ndarray, K: np.ndarray, line: str) -> None:
-        """One frame: rgb (H, W, 3) uint8 RGB, the uint16 map, its K and its frames.txt line."""
+    def write(self, name: str, rgb: np.ndarray, encoded: np.ndarray, K: np.ndarray, line: str,
+              gt: np.ndarray | None = None, gt_line: str | None = None) -> None:
+        """One frame: rgb (H, W, 3) uint8 RGB, the uint16 map, its K and its frames.txt line; with ``gt`` (an
+        accumulated target, :mod:`prjax.recording.accumulate`) also gt/<name>.png and its accumulate.txt line."""
+        maps = {"rgb": cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), "sparse": encoded}
+        if gt is not None:
+            maps["gt"] = gt
         try:
-            pairs = [(self._png(self.out / "rgb" / f"{name}.png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)),
-                      self.out / "rgb" / f"{name}.png"),
-                     (self._png(self.out / "sparse" / f"{name}.png", encoded), self.out / "sparse" / f"{name}.png")]
+            pairs = []
+            for folder, image in maps.items():
+                (self.out / folder).mkdir(exist_ok=True)
+                pairs.append((self._png(self.out / folder / f"{name}.png", image), self.out / folder / f"{name}.png"))
             for tmp, final in pairs:
                 os.replace(tmp, final)
+            if gt_line is not None:
+                with open(self.out / "accumulate.txt", "a") as f:
+                    f.write(gt_line + "\n")
             with open(self.out / "frames.txt", "a") as f:
                 f.write(line + "\n")
         except OSError as e:

@@ -218,3 +218,78 @@ def run_project(sources: Iterable[Source], out, settings: Settings, *, inputs=()
     writer.finish()
     return {"frames": n, "seconds_per_frame": secs / max(n, 1), "median_points": float(np.median(pixels)) if pixels else 0,
             "show_through_removed": removed_total}
+
+
+ACCUMULATE_COLUMNS = ("name", "window", "window_points", "moving_removed", "show_through_removed", "own_pixels",
+                      "pixels")
+
+
+class _SweepCache:
+    """The clouds of the current window, read once each (frames are processed in order)."""
+
+    def __init__(self, files: dict, bin_fields: int):
+        self.files, self.bin_fields, self.data = files, bin_fields, {}
+
+    def get(self, stem: str) -> np.ndarray:
+        if stem not in self.data:
+            self.data[stem] = read_cloud(self.files[stem], self.bin_fields)
+        return self.data[stem]
+
+    def keep(self, stems) -> None:
+        self.data = {s: v for s, v in self.data.items() if s in set(stems)}
+
+
+def _cloud_transforms(sources: list[Source], stems: list[str], T_cam_lidar, invert_T: bool) -> dict:
+    """Every cloud's T_cam_lidar (window members need one too, with or without an image)."""
+    if T_cam_lidar is not None:
+        return calib_lib.read_transforms(T_cam_lidar, stems, invert_T)
+    Ts = {s.name: s.rig.T_cam_lidar for s in sources}
+    if len({T.tobytes() for T in Ts.values()}) > 1 and set(Ts) != set(stems):
+        raise UsageError("per-frame calibrations and clouds without images: pass --T_cam_lidar with one line per "
+                         "cloud so that every sweep of a window has its transform")
+    return {s: Ts.get(s, next(iter(Ts.values()))) for s in stems}
+
+
+def run_accumulate(images, clouds, calib, out, settings: Settings, acc, *, T_cam_lidar=None, invert_T=False,
+                   poses=None, pose_format="matrix", pose_frame="lidar", timestamps=None, imu_to_velo=None,
+                   overwrite=False, log=print) -> dict:
+    """``prjax.accumulate``: every frame with an image gets rgb/ and sparse/ (its own sweep, as prjax.project
+    writes them) and gt/, the accumulated target of its window's sweeps (:mod:`prjax.recording.accumulate`)."""
+    from prjax.recording.accumulate import accumulate_maps, sweep_map, window_indices
+    from prjax.recording.poses import lidar_to_world
+    sources, unpaired = folder_sources(images, clouds, calib, T_cam_lidar, invert_T, settings)
+    files = _by_stem(pathlib.Path(clouds), CLOUD_EXTS, "point-cloud", "--clouds")
+    stems = sorted(files)
+    Tc = _cloud_transforms(sources, stems, T_cam_lidar, invert_T)
+    L = lidar_to_world(stems, poses, pose_format, pose_frame, Tc, timestamps, imu_to_velo)
+    out = pathlib.Path(out)
+    check_out(out, [pathlib.Path(images), pathlib.Path(clouds)], overwrite)
+    writer = Writer(out, overwrite)
+    (out / "accumulate.txt").write_text("# prjax.accumulate (tab-separated): " + "\t".join(ACCUMULATE_COLUMNS) + "\n")
+    cache, cameras = _SweepCache(files, settings.bin_fields), _Cameras(settings.alpha)
+    n, dens = 0, []
+    with StopSignals() as stop:
+        for src in sources:
+            i = stems.index(src.name)
+            win = [stems[j] for j in window_indices(i, len(stems), acc.window)]
+            cache.keep(win)
+            src.read_xyz = (lambda s=src.name: cache.get(s))
+            rgb, proj, K, removed = project_frame(src, settings, cameras)
+            h, w = rgb.shape[:2]
+            to_cam = Tc[src.name] @ np.linalg.inv(L[src.name])
+            maps = [sweep_map(cache.get(s), to_cam @ L[s], K, h, w, depth_scale=settings.depth_scale,
+                              min_depth=settings.min_depth) for s in win]
+            a = accumulate_maps(maps, win.index(src.name), acc, settings.depth_scale)
+            gt_line = "\t".join([src.name, f"{win[0]}-{win[-1]}"] + [str(a.counts[k]) for k in ACCUMULATE_COLUMNS[2:]])
+            writer.write(src.name, rgb, proj.encoded, K, frame_line(src.name, src.image_label, src.cloud_label,
+                                                                   proj.counts, removed, None), a.encoded, gt_line)
+            n += 1
+            dens.append(a.counts["pixels"] / max(a.counts["own_pixels"], 1))
+            if log and (n == 1 or n % 20 == 0 or n == len(sources)):
+                log(f"frame {n}/{len(sources)} {src.name}: target {a.counts['pixels']} pixels from {len(win)} sweeps "
+                    f"({dens[-1]:.1f}x its own sweep)")
+            if stop.signum is not None:
+                writer.finish()
+                raise Interrupted(f"stopped by signal {stop.signum} after {n} frames; {out} holds them", 128 + stop.signum)
+    writer.finish()
+    return {"frames": n, "density_x": float(np.median(dens)) if dens else 0.0, **unpaired}

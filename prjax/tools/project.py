@@ -21,9 +21,8 @@ from prjax.recording.occlusion import OcclusionFilter
 from prjax.recording.run import Settings, bag_sources, folder_sources, run_project
 
 
-def build_parser():
-    p = cli.parser("python -m prjax.project", "Images + LiDAR point clouds + calibration (or a ROS bag) -> "
-                   "the folder layout prjax trains, evaluates and predicts on (rgb/, sparse/, K.txt, frames.txt).")
+def add_folder_arguments(p) -> None:
+    """The inputs of a recording in folders (prjax.project and prjax.accumulate)."""
     p.add_argument("--images", type=cli.path, help="folder of camera images (paired with --clouds by file stem)")
     p.add_argument("--clouds", type=cli.path,
                    help="folder of point clouds: .bin (KITTI), .pcd, .ply, .las/.laz, .npy/.npz")
@@ -39,13 +38,10 @@ def build_parser():
                         "clouds stored in the world frame): use its inverse")
     p.add_argument("--camera", default="02", choices=("02", "03", "2", "3"),
                    help="KITTI calibrations: the colour camera (02 left, 03 right)")
-    p.add_argument("--bag", type=cli.path, help="a ROS 1 .bag, or a ROS 2 bag folder / .db3 / .mcap (rosbags)")
-    p.add_argument("--image_topic", help="--bag: the sensor_msgs/Image or CompressedImage topic (found by type "
-                                         "when the bag has one)")
-    p.add_argument("--cloud_topic", help="--bag: the sensor_msgs/PointCloud2 topic")
-    p.add_argument("--camera_info_topic", help="--bag: the sensor_msgs/CameraInfo topic (or --calib)")
-    p.add_argument("--max_dt", type=float, default=0.05,
-                   help="--bag: pair each image with the cloud nearest in time within this many seconds")
+
+
+def add_output_arguments(p) -> None:
+    """The output folder and the projection's settings (prjax.project and prjax.accumulate)."""
     p.add_argument("--out", type=cli.path, required=True, help="output folder (new or empty)")
     p.add_argument("--depth_scale", type=float, default=256.0,
                    help="16-bit PNG value per metre of sparse/ (256 as KITTI; 1000 for millimetres)")
@@ -57,11 +53,25 @@ def build_parser():
                    help="distorted cameras: the pinhole's scale, 0 (only valid pixels) to 1 (every raw pixel); "
                         "default: the calibration's K")
     p.add_argument("--occlusion_filter", default="off", metavar="off|on|ALONG,ACROSS,MARGIN",
-                   help="remove show-through points (LiDAR points hidden from the camera behind nearer ones); on = "
-                        f"{OcclusionFilter().along},{OcclusionFilter().across},{OcclusionFilter().margin} "
+                   help="remove show-through points of sparse/ (LiDAR points hidden from the camera behind nearer "
+                        f"ones); on = {OcclusionFilter().along},{OcclusionFilter().across},{OcclusionFilter().margin} "
                         "(prjax.recording.occlusion)")
-    p.add_argument("--overwrite", action="store_true", help="replace an earlier prjax.project output in --out")
+    p.add_argument("--overwrite", action="store_true", help="replace an earlier output of this command in --out")
     p.add_argument("--quiet", action="store_true")
+
+
+def build_parser():
+    p = cli.parser("python -m prjax.project", "Images + LiDAR point clouds + calibration (or a ROS bag) -> "
+                   "the folder layout prjax trains, evaluates and predicts on (rgb/, sparse/, K.txt, frames.txt).")
+    add_folder_arguments(p)
+    p.add_argument("--bag", type=cli.path, help="a ROS 1 .bag, or a ROS 2 bag folder / .db3 / .mcap (rosbags)")
+    p.add_argument("--image_topic", help="--bag: the sensor_msgs/Image or CompressedImage topic (found by type "
+                                         "when the bag has one)")
+    p.add_argument("--cloud_topic", help="--bag: the sensor_msgs/PointCloud2 topic")
+    p.add_argument("--camera_info_topic", help="--bag: the sensor_msgs/CameraInfo topic (or --calib)")
+    p.add_argument("--max_dt", type=float, default=0.05,
+                   help="--bag: pair each image with the cloud nearest in time within this many seconds")
+    add_output_arguments(p)
     return p
 
 
@@ -77,21 +87,29 @@ def occlusion_setting(text: str) -> OcclusionFilter | None:
         raise UsageError(f"--occlusion_filter {text!r}: off, on, or ALONG,ACROSS,MARGIN (e.g. 12,2,0.2)") from None
 
 
-def _settings(args) -> Settings:
+def settings_from(args) -> Settings:
     if not args.depth_scale > 0:
         raise UsageError(f"--depth_scale {args.depth_scale}: must be > 0 (256 for KITTI PNGs, 1000 for mm)")
     if not args.min_depth > 0:
         raise UsageError(f"--min_depth {args.min_depth}: must be > 0 metres")
-    if not args.max_dt > 0:
+    if getattr(args, "max_dt", 1.0) <= 0:
         raise UsageError(f"--max_dt {args.max_dt}: must be > 0 seconds")
     return Settings(depth_scale=args.depth_scale, min_depth=args.min_depth, bin_fields=args.bin_fields,
                     alpha=args.alpha, occlusion=occlusion_setting(args.occlusion_filter), camera=args.camera)
 
 
+def folder_inputs(args) -> None:
+    missing = [f for f, v in (("--images", args.images), ("--clouds", args.clouds), ("--calib", args.calib))
+               if v is None]
+    if missing:
+        raise UsageError(f"{', '.join(missing)} missing: give --images, --clouds and --calib"
+                         + (" (or --bag)" if hasattr(args, "bag") else ""))
+
+
 def _main(args, overrides) -> int:
     if overrides:
         raise UsageError(f"prjax.project takes no --config overrides ({overrides[0]})")
-    settings = _settings(args)
+    settings = settings_from(args)
     if args.bag is not None:
         if args.images or args.clouds:
             raise UsageError("--bag reads images and clouds from the bag: leave out --images / --clouds")
@@ -99,10 +117,7 @@ def _main(args, overrides) -> int:
                                                args.max_dt, args.calib, args.T_cam_lidar, args.invert_T, settings)
         inputs = [args.bag]
     else:
-        missing = [f for f, v in (("--images", args.images), ("--clouds", args.clouds), ("--calib", args.calib))
-                   if v is None]
-        if missing:
-            raise UsageError(f"{', '.join(missing)} missing: give --images, --clouds and --calib (or --bag)")
+        folder_inputs(args)
         sources, unpaired = folder_sources(args.images, args.clouds, args.calib, args.T_cam_lidar, args.invert_T,
                                            settings)
         total, inputs = len(sources), [args.images, args.clouds]
