@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import os
 import signal
 import sys
 import threading
@@ -140,7 +141,12 @@ def run(body: Callable[[argparse.Namespace, list[str]], int | None], p: argparse
         if traceback:
             raise
         print(f"error: {e}", file=sys.stderr)
-        return getattr(e, "exit_code", EXIT_USER_ERROR)
+        code = getattr(e, "exit_code", EXIT_USER_ERROR)
+        if getattr(e, "exit_now", False):     # a thread stuck in C++ (prjax.errors.CoordinatorError): no shutdown
+            sys.stdout.flush()
+            sys.stderr.flush()
+            os._exit(code)
+        return code
     except KeyboardInterrupt as e:       # Ctrl-C or SIGTERM outside a loop that handles them: one line
         if traceback:
             raise

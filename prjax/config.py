@@ -244,6 +244,7 @@ def base_config() -> ml_collections.ConfigDict:
     c.distributed.coordinator_address = ""
     c.distributed.num_processes = 0
     c.distributed.process_id = -1
+    c.distributed.coordinator_timeout = 300.0   # s to wait for the coordinator and every process (--coordinator_timeout)
     c.lock()
     return c
 
@@ -544,3 +545,5 @@ def _check_run(config, need, num_devices: int | None, num_processes: int | None)
         dd = config.distributed
         need(dd.num_processes >= 0, f"distributed.num_processes={dd.num_processes}: need >= 0 (0 = from env)")
         need(dd.process_id >= -1, f"distributed.process_id={dd.process_id}: need >= -1 (-1 = from env)")
+        need(dd.coordinator_timeout > 0, f"distributed.coordinator_timeout={dd.coordinator_timeout}: need > 0 "
+             "(seconds; --coordinator_timeout)")

@@ -71,6 +71,17 @@ class RunsFailedError(PRJaxError, RuntimeError):
     """Some runs of a study failed; their report was written aside (never over a good one)."""
 
 
+class CoordinatorError(PRJaxError, ConnectionError):
+    """A multi-process run could not start: the coordinator's port is taken, or the coordinator (or the other
+    processes) did not answer within ``--coordinator_timeout``, or a signal stopped the wait. ``exit_now``: JAX's
+    start-up is still blocked in a thread of this process, which the command ends at once (``os._exit``) after
+    its one line, so that no C++ abort or shutdown log follows it."""
+
+    def __init__(self, message: str, exit_code: int = EXIT_USER_ERROR, exit_now: bool = False):
+        super().__init__(message)
+        self.exit_code, self.exit_now = exit_code, exit_now
+
+
 class Interrupted(PRJaxError):
     """Stopped by SIGINT / SIGTERM after a finished unit of work (a training step, which was saved; a
     predicted frame, which was recorded); exit status 128 + signal."""

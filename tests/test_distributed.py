@@ -239,3 +239,64 @@ def test_real_network_two_processes_command_line(tmp_path):
     assert [r["step"] for r in read_jsonl(workdir / "val.jsonl")] == [3]
     assert (workdir / "checkpoints" / "3" / "state").is_dir()
     assert (workdir / "plots" / "train.png").is_file()
+
+
+# ------------------------------------------------------------------ start-up faults (issue 53, items 9-10)
+def _join(port: int, pid: int, *extra) -> list[str]:
+    """train.py as process ``pid`` of 2 of a run whose coordinator is 127.0.0.1:``port``."""
+    return [sys.executable, str(REPO / "train.py"), "--coordinator_address", f"127.0.0.1:{port}", "--num_processes",
+            "2", "--process_id", str(pid), "--workdir", "w", "--config.data.height=32", "--config.data.width=48",
+            *extra]
+
+
+def _one_error_line(stderr: str) -> str:
+    lines = [l for l in stderr.strip().splitlines() if l.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error: "), stderr[-3000:]
+    return lines[0]
+
+
+def test_a_coordinator_port_in_use_is_one_line(tmp_path):
+    """Item 9: process 0 checks the coordinator's port first: taken, it says so in one line naming the port (exit
+    2), where JAX failed with a trace (exit 1) or a segmentation fault."""
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        r = subprocess.run(_join(port, 0), cwd=tmp_path, env=base_env(), capture_output=True, text=True,
+                           timeout=TIMEOUT)
+    line = _one_error_line(r.stderr)
+    assert r.returncode == 2, r.stderr[-3000:]
+    assert line.startswith(f"error: process 0 cannot start the coordinator at 127.0.0.1:{port}: port {port} is in "
+                           "use"), line
+    assert not (tmp_path / "w").exists()
+
+
+def test_waiting_for_the_coordinator_is_bounded_and_stops_on_sigterm(tmp_path):
+    """Item 10: process 1 with no coordinator, and process 0 with no process 1, wait --coordinator_timeout seconds
+    (said when the wait starts), then end in one line naming the address (exit 2), where JAX waited 5 minutes,
+    ignored SIGTERM and aborted in C++ (exit 134); SIGTERM during the wait ends it at once (143, one line)."""
+    import signal
+    port = free_port()
+    for pid, says in ((1, f"process 1 of 2 could not reach the coordinator at 127.0.0.1:{port} within 2 s "
+                          "(--coordinator_timeout)"),
+                      (0, f"process 0 of 2: not every process joined the coordinator at 127.0.0.1:{port} within 2 s")):
+        t0 = time.time()
+        r = subprocess.run(_join(port, pid, "--coordinator_timeout", "2"), cwd=tmp_path, env=base_env(),
+                           capture_output=True, text=True, timeout=TIMEOUT)
+        assert r.returncode == 2 and _one_error_line(r.stderr).startswith(f"error: {says}"), r.stderr[-3000:]
+        assert f"waiting up to 2 s (--coordinator_timeout)" in r.stdout and time.time() - t0 < TIMEOUT / 2
+    p = subprocess.Popen(_join(port, 1, "--coordinator_timeout", "200"), cwd=tmp_path, env=base_env(),
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        for line in p.stdout:
+            if "joining the coordinator" in line:
+                break
+        time.sleep(1)
+        p.send_signal(signal.SIGTERM)
+        _, err = p.communicate(timeout=60)
+    finally:
+        p.kill()
+        p.wait()
+    assert p.returncode == 143, err[-3000:]
+    assert _one_error_line(err) == (f"error: SIGTERM while process 1 of 2 waited for the coordinator at "
+                                    f"127.0.0.1:{port}: stopped before training")

@@ -50,6 +50,9 @@ def build_parser():
     p.add_argument("--coordinator_address", help="multi-process run: host:port of process 0's coordinator")
     p.add_argument("--num_processes", type=int, help="multi-process run: number of processes")
     p.add_argument("--process_id", type=int, help="multi-process run: this process's id, 0..num_processes-1")
+    p.add_argument("--coordinator_timeout", type=float,
+                   help="multi-process run: seconds to wait for the coordinator and every process "
+                        "(distributed.coordinator_timeout, default 300)")
     p.add_argument("--distributed", action="store_true", default=None,
                    help="join a multi-process run; with no address JAX auto-detects the cluster "
                         "(SLURM, Cloud TPU, Open MPI, ...)")
@@ -58,13 +61,18 @@ def build_parser():
 
 
 def apply_distributed_arguments(config, args) -> None:
-    """--coordinator_address / --num_processes / --process_id / --distributed -> config.distributed."""
+    """--coordinator_address / --num_processes / --process_id / --coordinator_timeout / --distributed ->
+    config.distributed."""
     d = config.distributed
     given = {"coordinator_address": args.coordinator_address, "num_processes": args.num_processes,
              "process_id": args.process_id}
     for k, v in given.items():
         if v is not None:
             d[k] = v
+    if args.coordinator_timeout is not None:
+        if not args.coordinator_timeout > 0:
+            raise UsageError(f"--coordinator_timeout must be > 0 seconds, got {args.coordinator_timeout:g}")
+        d.coordinator_timeout = float(args.coordinator_timeout)
     if args.distributed is not None:
         d.enabled = bool(args.distributed)
     elif any(v is not None for v in given.values()):
