@@ -52,7 +52,7 @@ def test_the_default_is_in_effect_in_this_process():
 
 # ------------------------------------------------------------------ the layers (docs/design.md)
 PKG = pathlib.Path(prjax.__file__).parent
-COMMANDS = ("predict", "export", "study", "robustness")     # python -m prjax.<name>
+COMMANDS = ("train", "predict", "export", "study", "robustness", "ship")     # python -m prjax.<name>
 
 
 def _imports(path: pathlib.Path) -> set[str]:
@@ -157,3 +157,17 @@ def test_the_split_packages_only_re_export(package):
     assert {n.targets[0].id for n in tree.body if isinstance(n, ast.Assign)} == {"__all__"}
     mod = importlib.import_module(f"prjax.{package}")
     assert all(hasattr(mod, name) for name in mod.__all__)
+
+
+@pytest.mark.parametrize("name", ["train", "ship"])
+def test_python_dash_m_runs_train_and_ship(name):
+    """Issue 53, item 15: ``python -m prjax.train`` / ``prjax.ship`` run their commands, as the other tools do
+    (``--help``: the command's own usage line), and ``from prjax.train import ...`` still works beside it."""
+    import subprocess
+    import sys
+    r = subprocess.run([sys.executable, "-m", f"prjax.{name}", "--help"], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert r.stdout.startswith(f"usage: {'train.py' if name == 'train' else 'python -m prjax.ship'} ")
+    r = subprocess.run([sys.executable, "-c", "from prjax.train import train_and_evaluate, fmt_time; print('ok')"],
+                       capture_output=True, text=True, timeout=120)
+    assert r.stdout.strip() == "ok", r.stderr[-2000:]

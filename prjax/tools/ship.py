@@ -1,6 +1,6 @@
-"""Make a shipped model from a training run (``python -m prjax.tools.ship``).
+"""Make a shipped model from a training run (``python -m prjax.ship``, ``prjax-ship``).
 
-    python -m prjax.tools.ship --checkpoint runs/pretrain_indoor --out pretrained/indoor \\
+    python -m prjax.ship --checkpoint runs/pretrain_indoor --out pretrained/indoor \\
         --command "python train.py --config configs/pretrain_indoor.py"
 
 Writes ``--out`` as a slim work directory that ``--checkpoint <out>`` (or just the folder name, for a
@@ -36,7 +36,7 @@ def _git_revision() -> str:
 
 
 def build_parser():
-    p = cli.parser("python -m prjax.tools.ship", "Write a trained network as a slim, shippable work directory.")
+    p = cli.parser("python -m prjax.ship", "Write a trained network as a slim, shippable work directory.")
     cli.add_checkpoint_arguments(p)
     p.add_argument("--out", type=cli.path, required=True, help="output folder (must not exist)")
     p.add_argument("--command", default="", help="the command that trained the run (recorded in MODEL.md)")
