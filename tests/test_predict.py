@@ -695,3 +695,26 @@ def test_a_second_predict_into_one_folder_is_refused(tiny_workdir, tmp_path, cap
     code, _, err = run_main(args, capsys)
     assert code == 0, err
     assert len(json.loads((out / "predictions.json").read_text())["frames"]) == 2
+
+
+def test_a_signal_during_the_last_frame_is_said(tiny_workdir, tmp_path, capsys, monkeypatch):
+    """Issue 53, item 11: SIGTERM while the only frame is predicted (compiled) was swallowed (exit 0, no line). The
+    frame is finished and recorded, and the run says it saw the stop, with the README's exit status (143)."""
+    import os
+    import signal as sig
+
+    root = small_frames(tmp_path / "in", n=1)
+    out = tmp_path / "out"
+    real = predict_run._predict_frame
+
+    def signalled(*a, **k):
+        os.kill(os.getpid(), sig.SIGTERM)                # recorded by StopSignals; the frame goes on
+        return real(*a, **k)
+
+    monkeypatch.setattr(predict_run, "_predict_frame", signalled)
+    code, _, err = run_main(["--checkpoint", tiny_workdir, "--rgb", root / "rgb", "--sparse", root / "sparse",
+                             "--out", out, "--quiet"], capsys)
+    assert code == 143 and err == (f"error: SIGTERM after 1 of 1 frames: the signal came during the last frame, "
+                                   f"which was finished: all are written to {out}\n"), err
+    rec = json.loads((out / "predictions.json").read_text())
+    assert [f["name"] for f in rec["frames"]] == ["f0"] and rec["complete"] is True and (out / "f0.npy").is_file()

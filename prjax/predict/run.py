@@ -79,6 +79,8 @@ def predict_frames(ck, frames, out_dir, *, depth_scale: float = 256.0, kitti_sub
         where = (f"{PREDICTIONS_FILE} in {out} lists the {n_rec} frame(s) written; run the same command to "
                  f"continue with the other {len(names) - n_rec}") if not kitti_submission else (
                  f"their PNGs are in {out}; the same command predicts all frames again")
+        if n_rec == len(names):      # the signal came during the last frame, which was finished
+            where = f"the signal came during the last frame, which was finished: all are written to {out}"
         raise Interrupted(f"{signal.Signals(stopped).name} after {n_rec} of {len(names)} frames: {where}",
                           exit_code=128 + int(stopped))
     say(f"wrote {len(listing.records) - len(done)} frame(s) to {out}")
@@ -139,23 +141,22 @@ class _Listing:
 
 def _predict_all(listing: _Listing, todo, outputs, names, predict) -> int | None:
     """Predict the frames ``todo`` (``predict(i)`` -> record) under :class:`StopSignals`; returns the signal
-    that stopped the run between two frames, or None. predictions.json says what was written, whatever
+    that stopped the run between two frames or came during the last one, or None. predictions.json says what was written, whatever
     happens (a second signal, a failed write)."""
-    stopped = None
     try:
         try:
             listing.out.mkdir(parents=True, exist_ok=True)
             with StopSignals() as stop:        # SIGINT / SIGTERM: finish the frame, record, stop
                 for i in todo:
                     if stop.signum is not None:
-                        stopped = stop.signum
                         break
                     # this frame's files are listed before the first is written (a SIGKILL leaves them
                     # listed: see check_out_dir); its record once all are written
                     listing.write(pending=outputs[i])
                     listing.records.append(predict(i))
+                stopped = stop.signum      # also one that came during the last frame: said, not swallowed
             listing.records.sort(key=lambda r: names.index(r["name"]))
-            listing.write(complete=stopped is None)
+            listing.write(complete=len(listing.records) == len(names))
         except BaseException:      # a second signal, a failed write: predictions.json says what was written
             with contextlib.suppress(OSError):
                 listing.write()
