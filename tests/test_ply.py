@@ -129,3 +129,26 @@ def test_predict_writes_the_point_cloud_of_its_depth(tiny_workdir, tmp_path, cap
     rec = json.loads((out / "predictions.json").read_text())
     assert rec["intrinsics"] == str(src / "K.txt") and rec["frames"][0]["ply_points"] == len(vert)
     assert "f0.ply" in rec["files"]
+
+
+def test_an_empty_or_misshapen_intrinsics_file_is_one_clear_line(tmp_path, capsys):
+    """Issue 53, item 12: an empty --intrinsics file printed numpy's UserWarning before the error; a 3x3 K with an
+    extra row was read as a 3x4 projection (the error showed a matrix not in the file). Each is one line saying
+    what the file holds; K on 3 lines, on one line, one number a line, and a 3x4 projection are read as K."""
+    import warnings
+
+    from prjax.data.io import read_intrinsics_txt
+    frames = [(tmp_path / "rgb" / "a.png", tmp_path / "sparse" / "a.png", None)]
+    f = tmp_path / "K.txt"
+    f.write_text("")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")                      # no warning on the way to the error
+        with pytest.raises(DataError, match=r"^intrinsics file is empty: .*K\.txt \(need the 9 numbers of K"):
+            predict.read_frame_intrinsics(f, frames)
+    np.savetxt(f, np.vstack([K, [[7.0, 8.0, 9.0]]]))
+    with pytest.raises(DataError, match=r"must hold K as 3 rows of 3 numbers .*got 4 row\(s\) of 3: "):
+        predict.read_frame_intrinsics(f, frames)
+    for layout in (K, K.reshape(1, 9), K.reshape(9, 1), np.hstack([K, [[1.0], [2.0], [3.0]]]),
+                   np.hstack([K, np.zeros((3, 1))]).reshape(1, 12)):
+        np.savetxt(f, layout)
+        np.testing.assert_array_equal(read_intrinsics_txt(f), K.astype(np.float32))

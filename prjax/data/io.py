@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import os
 import pathlib
+import warnings
 
 import cv2
 import numpy as np
@@ -134,17 +135,24 @@ def read_depth_counted(path: PathLike, scale: float = 256.0) -> tuple[np.ndarray
 
 
 def read_intrinsics_txt(path: PathLike) -> np.ndarray:
-    """A text file with the 9 numbers of K (row by row) as (3, 3) float32."""
+    """A text file with K as (3, 3) float32: 3 rows of 3 numbers, the 9 numbers on one line (or one a line), or a
+    3x4 projection matrix (3 rows of 4, or 12 numbers on one line), whose left 3x3 is K. Any other layout (an
+    empty file, K with an extra row) is a DataError naming the file and what it holds."""
     p = _require_file(path)
     try:
-        vals = np.loadtxt(p, dtype=np.float64).ravel()
+        with warnings.catch_warnings():         # numpy's "input contained no data": said below, in one line
+            warnings.simplefilter("ignore")
+            a = np.loadtxt(p, dtype=np.float64, ndmin=2)
     except Exception as e:  # noqa: BLE001
         raise DataError(f"cannot parse intrinsics ({e}): {p}") from e
-    if vals.size == 12:  # a 3x4 projection matrix
-        vals = vals.reshape(3, 4)[:, :3].ravel()
-    if vals.size != 9:
-        raise DataError(f"intrinsics file must hold 9 numbers (3x3 K), got {vals.size}: {p}")
-    return vals.reshape(3, 3).astype(np.float32)
+    if a.size == 0:
+        raise DataError(f"intrinsics file is empty: {p} (need the 9 numbers of K, row by row)")
+    if a.shape in ((1, 12), (3, 4)):             # a 3x4 projection matrix
+        a = a.reshape(3, 4)[:, :3]
+    if a.shape not in ((3, 3), (1, 9), (9, 1)):
+        raise DataError(f"intrinsics file must hold K as 3 rows of 3 numbers (or its 9 numbers on one line, or a 3x4 "
+                        f"projection), got {a.shape[0]} row(s) of {a.shape[1]}: {p}")
+    return a.reshape(3, 3).astype(np.float32)
 
 
 def read_kitti_calib(path: PathLike) -> dict:
