@@ -334,3 +334,27 @@ def test_gate_spread_samples_carry_the_spread_of_their_input_points(tmp_path):
     padded, n = pad_batch(batch, len(batch["rgb"]) + 2, batch["rgb"].shape[1:3])
     assert n == len(batch["rgb"]) and padded["spread"].shape[0] == n + 2 and "spread" in pad_batch(
         None, 2, batch["rgb"].shape[1:3], optional=("spread",))[0]
+
+
+def test_a_frame_without_points_is_said_and_a_share_is_not_rounded_away(tmp_path):
+    """Issue 53, item 13: a training frame whose scan has no point trained on nothing and said nothing: it is said
+    (a warning naming the frame, once per frame); data.holdout_fraction=0.999 was announced as "100%"."""
+    import warnings
+
+    import cv2
+
+    from prjax.data.pipeline import make_dataset
+    from prjax.errors import PRJaxWarning
+    from prjax.train.logs import fmt_percent
+    root = _scans(tmp_path / "scans", n=5)
+    cv2.imwrite(str(root / "sparse" / "00001.png"), np.zeros((H, W), np.uint16))
+    ds = make_dataset(_data(root).data, "train", 0)
+    with warnings.catch_warnings(record=True) as seen:
+        warnings.simplefilter("always")
+        assert _n(ds.get(0, 0)["gt"]) > 0 and not seen                 # a frame with points: nothing said
+        assert _n(ds.get(1, 0)["gt"]) == 0
+    assert [str(w.message) for w in seen] == [
+        "training frame 00001 has no sparse point (> 0) in its sample: no input and no held-out target, it counts "
+        "for nothing (a frame without points can be left out of data.train_frames)"]
+    assert issubclass(seen[0].category, PRJaxWarning)
+    assert [fmt_percent(f) for f in (0.2, 0.999, 0.0005, 0.125)] == ["20%", "99.9%", "0.05%", "12.5%"]

@@ -41,6 +41,7 @@ import concurrent.futures as cf
 import pathlib
 import queue
 import threading
+import warnings
 from collections import deque
 
 import numpy as np
@@ -53,7 +54,7 @@ from prjax.data.nyu import NYUDataset
 from prjax.data.sparse import holdout_draw
 from prjax.data.street import StreetDataset
 from prjax.data.synthetic import SyntheticDataset
-from prjax.errors import DataError, UsageError
+from prjax.errors import DataError, PRJaxWarning, UsageError
 from prjax.paths import absolute
 
 _SENTINEL_END = "end"
@@ -369,6 +370,10 @@ class Holdout:
         words = [self.seed, self.TAG, int(index)] + ([int(epoch)] if self.per_epoch else [])
         rng = np.random.default_rng(np.random.SeedSequence(words))
         s = dict(sample)
+        if self.per_epoch and not np.any(np.asarray(s["sparse"]) > 0):      # said once per frame (same text)
+            warnings.warn(f"training frame {s.get('name', index)} has no sparse point (> 0) in its sample: no input "
+                          "and no held-out target, it counts for nothing (a frame without points can be left out of "
+                          "data.train_frames)", PRJaxWarning, stacklevel=2)
         s["sparse"], s["gt"] = holdout_draw(s["sparse"], self.fraction, rng, self.pattern)
         return s
 

@@ -11,7 +11,7 @@ import numpy as np
 from prjax.errors import OutputError
 from prjax.paths import absolute
 
-__all__ = ["JsonlWriter", "Window", "fmt_time", "read_jsonl", "train_line", "train_record", "val_line"]
+__all__ = ["JsonlWriter", "Window", "fmt_percent", "fmt_time", "read_jsonl", "train_line", "train_record", "val_line"]
 
 
 class JsonlWriter:
@@ -59,6 +59,12 @@ def read_jsonl(path) -> list[dict]:
         except json.JSONDecodeError:
             pass
     return out
+
+
+def fmt_percent(fraction: float) -> str:
+    """``20%`` / ``99.9%`` / ``0.05%``: a share as given, never rounded to 0 % or 100 % (``{:.0%}`` said 100 % of
+    the points for 0.999)."""
+    return f"{100 * float(fraction):.6g}%"
 
 
 def fmt_time(seconds: float | None) -> str:

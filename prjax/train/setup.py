@@ -15,7 +15,7 @@ from prjax import model as model_lib
 from prjax.config import run_config
 from prjax.data import pipeline
 from prjax.errors import DataError, OutputError
-from prjax.train.logs import JsonlWriter
+from prjax.train.logs import JsonlWriter, fmt_percent
 from prjax.train.steps import TRACE_COUNTS
 from prjax.train.task import build_task
 
@@ -188,7 +188,7 @@ class RunSetup:
         held_val = any(isinstance(x, pipeline.Holdout) for x in pipeline.layers(val_ds))
         for field, frames in (("holdout_fraction", "training frame"), ("mix_holdout_fraction", "mixed-in frame")):
             if d.get(field, 0.0):
-                self.say(f"learning from scans: a seeded {d[field]:.0%} of the points of every {frames} held out "
+                self.say(f"learning from scans: a seeded {fmt_percent(d[field])} of the points of every {frames} held out "
                          f"as its target (data.{field})"
                          + ("; validation on held-out points, as --holdout" if held_val else ""))
 
