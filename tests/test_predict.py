@@ -8,6 +8,7 @@ checkpoint is the session's tiny run (tests/conftest.py).
 """
 import json
 import math
+import os
 import pathlib
 import shutil
 import subprocess
@@ -718,3 +719,53 @@ def test_a_signal_during_the_last_frame_is_said(tiny_workdir, tmp_path, capsys, 
                                    f"which was finished: all are written to {out}\n"), err
     rec = json.loads((out / "predictions.json").read_text())
     assert [f["name"] for f in rec["frames"]] == ["f0"] and rec["complete"] is True and (out / "f0.npy").is_file()
+
+
+FILE_SIZE_LIMIT = """
+import resource, sys
+import numpy as np
+from prjax.errors import OutputError
+from prjax.paths import atomic_path
+resource.setrlimit(resource.RLIMIT_FSIZE, (4096, resource.getrlimit(resource.RLIMIT_FSIZE)[1]))
+out = sys.argv[1]
+for name, write in (("a.npy", lambda t: np.save(t, np.zeros(10000, np.float32))),
+                    ("b.bin", lambda t: t.write_bytes(bytes(10000)))):
+    try:
+        with atomic_path(f"{out}/{name}") as tmp:
+            write(tmp)
+    except OutputError as e:
+        print(e)
+"""
+
+
+def test_a_file_past_the_size_limit_or_a_full_disk_names_the_file_and_the_cause(tiny_workdir, tmp_path, capsys,
+                                                                             monkeypatch):
+    """Issue 53, item 14: a write cut short by the file-size limit (ulimit -f) or a full disk said "51200 requested
+    and 51168 written" (numpy's short write, no errno); the line names the file and the cause, and no truncated
+    file or temporary is left (as before)."""
+    import errno
+
+    out = tmp_path / "lim"
+    out.mkdir()
+    r = subprocess.run([sys.executable, "-c", FILE_SIZE_LIMIT, str(out)], capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == 0, r.stderr[-2000:]
+    limit = "File too large (the file-size limit, ulimit -f, is 4096 bytes)"
+    assert r.stdout.splitlines() == [f"{out / 'a.npy'}: {limit}", f"{out / 'b.bin'}: {limit}"], r.stdout
+    assert list(out.iterdir()) == []
+    # predict, the disk full while f0.npy is written (numpy's message, no errno): one line naming the file
+    root = small_frames(tmp_path / "in", n=1)
+
+    def short_write(file, arr, **k):
+        pathlib.Path(file).write_bytes(b"\x93NUMPY half")
+        raise OSError("51200 requested and 51168 written")
+
+    monkeypatch.setattr(predict_run.np, "save", short_write)
+    monkeypatch.setattr("prjax.paths._free_bytes", lambda path: 0)
+    o = tmp_path / "o"
+    code, _, err = run_main(["--checkpoint", tiny_workdir, "--rgb", root / "rgb", "--sparse", root / "sparse",
+                             "--out", o, "--quiet"], capsys)
+    assert code == 2 and err == (f"error: cannot write the predictions in {o}: {o / 'f0.npy'}: "
+                                 f"{os.strerror(errno.ENOSPC)} (free some space, or write elsewhere)\n"), err
+    assert sorted(p.name for p in o.iterdir()) == ["f0.png", "predictions.json"]
+    assert json.loads((o / "predictions.json").read_text())["frames"] == []

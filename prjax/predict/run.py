@@ -19,7 +19,7 @@ from prjax.data.pipeline import Holdout
 from prjax.data.sparse import holdout_unscored
 from prjax.errors import Interrupted, OutputError, StopSignals, UsageError
 from prjax.model import inference_fn
-from prjax.paths import absolute, atomic_path
+from prjax.paths import absolute, atomic_path, write_failure
 from prjax.predict.frames import check_min_confidence, check_ply, load_user_frames, read_frame_intrinsics
 from prjax.predict.outdir import PNG_MARK, PREDICTIONS_FILE, check_out_dir, finished_earlier, output_names, write_json
 from prjax.predict.ply import depth_to_points, write_ply
@@ -162,7 +162,8 @@ def _predict_all(listing: _Listing, todo, outputs, names, predict) -> int | None
                 listing.write()
             raise
     except OSError as e:
-        raise OutputError(f"cannot write the predictions in {listing.out}: {e}") from e
+        why = str(e) if isinstance(e, OutputError) else write_failure(e, e.filename or listing.out)
+        raise OutputError(f"cannot write the predictions in {listing.out}: {why}") from e
     return stopped
 
 
