@@ -245,7 +245,7 @@ def base_config() -> ml_collections.ConfigDict:
     c.distributed.coordinator_address = ""
     c.distributed.num_processes = 0
     c.distributed.process_id = -1
-    c.distributed.coordinator_timeout = 300.0   # s to wait for the coordinator and every process (--coordinator_timeout)
+    c.distributed.coordinator_timeout = 300.0   # seconds to wait for the coordinator and every process
     c.lock()
     return c
 

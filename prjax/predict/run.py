@@ -141,8 +141,8 @@ class _Listing:
 
 def _predict_all(listing: _Listing, todo, outputs, names, predict) -> int | None:
     """Predict the frames ``todo`` (``predict(i)`` -> record) under :class:`StopSignals`; returns the signal
-    that stopped the run between two frames or came during the last one, or None. predictions.json says what was written, whatever
-    happens (a second signal, a failed write)."""
+    that stopped the run between two frames or came during the last one, or None. predictions.json says what
+    was written, whatever happens (a second signal, a failed write)."""
     try:
         try:
             listing.out.mkdir(parents=True, exist_ok=True)
