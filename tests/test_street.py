@@ -114,3 +114,26 @@ def test_street_cameras_config():
     assert isinstance(ds, street.StreetDataset) and ds.get(0)["name"].startswith("street/pandaset/train")
     with pytest.raises(ValueError, match="does not fit"):
         street.StreetDataset(2, 600, 96, cameras=("pandaset",))
+
+
+def test_scan_is_the_z_buffered_projection_of_lidar_points():
+    """``scan`` projects :func:`street.lidar_points`' camera points (its output was checked bit for bit against
+    the code before the split on 12 windows of both rigs); the world points are the same points moved by the
+    camera's pose, each with the primitive it hit; an independent projection of the world points gives the map."""
+    from prjax.recording.projection import project
+
+    sc, mount = _scene(_wall_and_post()), (0.3, -0.1, -0.2)
+    sparse = street.scan(sc, _K(), H, W, "kitti", np.random.default_rng(3), lidar=_lidar(mount))
+    rng = np.random.default_rng(3)
+    lid = _lidar(mount)
+    m = np.array([rng.uniform(lo, hi) for lo, hi in lid.mount])
+    pts = street.lidar_points(sc, _K(), H, W, lid, m, rng)
+    np.testing.assert_allclose(pts.world, sc["origin"] + pts.camera @ sc["R"].T, atol=1e-4)
+    post_z = pts.world[pts.prim == 1, 2]                          # the post's faces, 5.6-6.4 m ahead
+    assert post_z.size > 50 and post_z.min() > 5.5 and post_z.max() < 6.5
+    assert np.all(pts.world[pts.prim == 0, 2] > 29.4)              # the wall's front face at 29.5 m
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = sc["R"].T, -sc["R"].T @ sc["origin"]    # world -> camera
+    ref = project(pts.world, T, _K(), H, W, depth_scale=1000.0, min_depth=0.5).depth
+    assert np.array_equal(ref > 0, sparse > 0)
+    np.testing.assert_allclose(ref, sparse, atol=1e-4)

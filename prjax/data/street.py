@@ -16,7 +16,8 @@ have what projected real scans have and a depth render lacks (``data.street_came
   place) show through in front of near objects. Returns are missing where real ones are: no sky, few
   from glass (a car's cabin) and dark paint (the share of returns follows the paint's brightness),
   fewer at grazing angles on the road and far away (beyond 40 m, down to 60 % at 80 m); a 2 cm range noise.
-  Depths beyond 80 m are neither measured nor ground truth.
+  Depths beyond 80 m are neither measured nor ground truth. :func:`lidar_points` gives the returns in 3-D
+  (camera and world coordinates, with the primitive each hit; :mod:`prjax.data.drive` casts whole drives).
 * **Streets**: the outdoor scene of :mod:`prjax.data.synthetic` (road, pavements, grass, facades, cars,
   poles, trees) plus rows of parked cars along the kerbs (:func:`parked_rows`).
 
@@ -109,12 +110,18 @@ def street_frame(seed: int, index: int, split: str, camera: str, height: int, wi
     K = CAMERAS[camera].K.copy()
     K[0, 2] -= x0
     K[1, 2] -= y0
+    scene, rng = street_scene(seed, index, split)
+    rgb, depth = synthetic.render(scene, K, height, width, rng)
+    return rgb, depth, K, scene
+
+
+def street_scene(seed: int, index: int, split: str) -> tuple[dict, np.random.Generator]:
+    """(scene, its generator, drawn up to the render) of street ``index``: the outdoor scene and its parked rows."""
     split_id = synthetic.SPLITS[split]
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), split_id, int(index)]))
     scene = synthetic.make_scene("outdoor", rng)
     parked_rows(scene, np.random.default_rng(np.random.SeedSequence([int(seed), split_id, int(index), 7])))
-    rgb, depth = synthetic.render(scene, K, height, width, rng)
-    return rgb, depth, K, scene
+    return scene, rng
 
 
 def _ray_grid(K, h, w, lidar: Lidar, mount, rng):
@@ -137,7 +144,8 @@ def _ray_grid(K, h, w, lidar: Lidar, mount, rng):
 
 
 def _returns(scene, origin, D, rng):
-    """(range (N,), returned (N,) bool) of the rays ``D`` (world, unit) cast from ``origin``."""
+    """(range (N,), returned (N,) bool, primitive hit (N,), -1 = none) of the rays ``D`` (world, unit) cast from
+    ``origin``."""
     t_best = np.full(len(D), np.inf, np.float32)
     id_best = np.full(len(D), -1, np.int32)
     for k, prim in enumerate(scene["prims"]):
@@ -149,7 +157,30 @@ def _returns(scene, origin, D, rng):
     share = share * np.clip(1.0 - 0.4 * (t_best - 40.0) / 40.0, 0.6, 1.0)         # fewer far away
     ground = np.isin(id_best, [k for k, p in enumerate(scene["prims"]) if isinstance(p, synthetic.Ground)])
     share[ground] *= np.clip(10.0 * np.abs(D[ground, 1]), 0.3, 1.0)              # grazing angles on the road
-    return t_best + np.float32(0.02) * rng.standard_normal(len(D), dtype=np.float32), hit & (rng.random(len(D)) < share)
+    noisy = t_best + np.float32(0.02) * rng.standard_normal(len(D), dtype=np.float32)
+    return noisy, hit & (rng.random(len(D)) < share), id_best
+
+
+@dataclass(frozen=True)
+class LidarPoints:
+    """The returns of one sweep: in the camera's coordinates (x right, y down, z forward) and the world's, and the
+    index of the scene primitive each one hit."""
+    camera: np.ndarray     # (N, 3) float32
+    world: np.ndarray      # (N, 3) float32
+    prim: np.ndarray       # (N,) int32
+
+
+def lidar_points(scene: dict, K: np.ndarray, height: int, width: int, lidar: Lidar, mount: np.ndarray,
+                 rng: np.random.Generator) -> LidarPoints:
+    """The returns of ``lidar`` mounted at ``mount`` (camera coordinates, m) from the rays that can reach the
+    (height, width) window of ``K``, cast from the LiDAR's own origin into ``scene``."""
+    dirs = _ray_grid(np.asarray(K, np.float64), height, width, lidar, mount, rng)
+    R = scene["R"]                                   # camera -> world (the LiDAR's axes are the camera's)
+    origin = (scene["origin"] + R @ mount).astype(np.float32)
+    D = dirs @ R.T.astype(np.float32)
+    rng_m, ok, prim = _returns(scene, origin, D, rng)
+    camera = dirs[ok] * rng_m[ok, None] + mount.astype(np.float32)
+    return LidarPoints(camera, origin + D[ok] * rng_m[ok, None], prim[ok])
 
 
 def scan(scene: dict, K: np.ndarray, height: int, width: int, camera: str, rng: np.random.Generator,
@@ -158,11 +189,7 @@ def scan(scene: dict, K: np.ndarray, height: int, width: int, camera: str, rng: 
     into the window."""
     lidar = lidar or LIDARS[CAMERAS[camera].lidar]
     mount = np.array([rng.uniform(lo, hi) for lo, hi in lidar.mount])
-    dirs = _ray_grid(np.asarray(K, np.float64), height, width, lidar, mount, rng)
-    R = scene["R"]                                   # camera -> world (the LiDAR's axes are the camera's)
-    origin = (scene["origin"] + R @ mount).astype(np.float32)
-    rng_m, ok = _returns(scene, origin, dirs @ R.T.astype(np.float32), rng)
-    p = dirs[ok] * rng_m[ok, None] + mount.astype(np.float32)       # camera coordinates
+    p = lidar_points(scene, K, height, width, lidar, mount, rng).camera
     z = p[:, 2]
     front = z > 0.5
     p, z = p[front], z[front]
