@@ -127,8 +127,9 @@ def score(target, moving_other, moving_own, other, truth, seen_moving, seen_glas
             "frames": 1}
 
 
-def summary(rows: list[dict], single_pixels: int, moving_window: int) -> dict:
+def summary(rows: list[dict], single_pixels: int) -> dict:
     s = {key: sum(r[key] for r in rows) for key in rows[0]}
+    moving_window = s["window_moving"]
     n = s["scored"]
     return {"density": s["pixels"] / (s["frames"] * H * W), "x_single": s["pixels"] / single_pixels,
             "mae": s["abs"] / n, "rmse": float(np.sqrt(s["sq"] / n)), "off5": s["off5"] / n,
@@ -173,17 +174,13 @@ def main(drives: int, k: int, pic: str | None) -> dict:
         window_moving = sum(int(m.sum()) for j, m in enumerate(dm["moving"]) if j != own)
         for name, (target, mo, mown, other) in tg.items():
             r = score(target, mo, mown, other, dm["depth"], dm["seen_moving"], dm["seen_glass"])
-            r["single_pixels"] = int((dm["maps"][own] > 0).sum())
             r["window_moving"] = window_moving
             for group in (camera, "all"):
                 rows.setdefault(group, {}).setdefault(name, []).append(r)
     out = {"drives": drives, "window": k, "size": [H, W], "seconds": round(time.time() - t0, 1)}
     for group, by_name in rows.items():
         single = sum(r["pixels"] for r in by_name["single"])
-        out[group] = {name: summary([{key: v for key, v in r.items() if key not in ("single_pixels",
-                                                                                    "window_moving")} for r in rs],
-                                    single, sum(r["window_moving"] for r in rs))
-                      for name, rs in by_name.items()}
+        out[group] = {name: summary(rs, single) for name, rs in by_name.items()}
     return out
 
 
