@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import os
 import signal
 import sys
 import threading
@@ -73,7 +74,8 @@ def add_checkpoint_arguments(p: argparse.ArgumentParser, required: bool = True) 
     p.add_argument("--which", default="best", choices=("best", "latest"),
                    help="for a work directory: the best-validation or the latest checkpoint")
     p.add_argument("--config", type=path,
-                   help="config file (configs/*.py); default: the config.json saved by training. Any field can "
+                   help="config file, or a shipped config by name (nyu, configs/nyu.py); default: the config.json "
+                        "saved by training. Any field can "
                         "be overridden with --config.<field>=value (without --config: the saved config's "
                         "data and evaluation fields; the checkpoint fixes the model)")
 
@@ -139,7 +141,12 @@ def run(body: Callable[[argparse.Namespace, list[str]], int | None], p: argparse
         if traceback:
             raise
         print(f"error: {e}", file=sys.stderr)
-        return getattr(e, "exit_code", EXIT_USER_ERROR)
+        code = getattr(e, "exit_code", EXIT_USER_ERROR)
+        if getattr(e, "exit_now", False):     # a thread stuck in C++ (prjax.errors.CoordinatorError): no shutdown
+            sys.stdout.flush()
+            sys.stderr.flush()
+            os._exit(code)
+        return code
     except KeyboardInterrupt as e:       # Ctrl-C or SIGTERM outside a loop that handles them: one line
         if traceback:
             raise

@@ -51,6 +51,10 @@ class OutputError(PRJaxError, OSError):
     """A run output (log, picture, prediction) could not be written: disk full, permission denied, a bad path."""
 
 
+class FolderBusyError(PRJaxError, OSError):
+    """An output folder is being written by another running command (predict's ``--out``)."""
+
+
 class WorkdirBusyError(PRJaxError, OSError):
     """The work directory is in use by another running training (its lock names the process)."""
 
@@ -61,6 +65,21 @@ class CheckpointSaveError(OutputError):
 
 class NonFiniteLossError(PRJaxError, FloatingPointError):
     """The training loss became NaN/inf; the run stopped without saving that state."""
+
+
+class RunsFailedError(PRJaxError, RuntimeError):
+    """Some runs of a study failed; their report was written aside (never over a good one)."""
+
+
+class CoordinatorError(PRJaxError, ConnectionError):
+    """A multi-process run could not start: the coordinator's port is taken, or the coordinator (or the other
+    processes) did not answer within ``--coordinator_timeout``, or a signal stopped the wait. ``exit_now``: JAX's
+    start-up is still blocked in a thread of this process, which the command ends at once (``os._exit``) after
+    its one line, so that no C++ abort or shutdown log follows it."""
+
+    def __init__(self, message: str, exit_code: int = EXIT_USER_ERROR, exit_now: bool = False):
+        super().__init__(message)
+        self.exit_code, self.exit_now = exit_code, exit_now
 
 
 class Interrupted(PRJaxError):

@@ -16,10 +16,11 @@ import numpy as np
 from prjax import baselines as bl
 from prjax import depth as depth_lib
 from prjax import viz
+from prjax.checkpoint import folder_lock
 from prjax.data.pipeline import Holdout
 from prjax.data.sparse import holdout_unscored
 from prjax.errors import Interrupted, OutputError, StopSignals, UsageError
-from prjax.paths import absolute, atomic_path
+from prjax.paths import absolute, atomic_path, write_failure
 from prjax.predict.frames import (check_min_confidence, check_ply, check_user_frames, load_user_frame,
                                   read_frame_intrinsics)
 from prjax.predict.outdir import PNG_MARK, PREDICTIONS_FILE, check_out_dir, finished_earlier, output_names, write_json
@@ -62,42 +63,59 @@ def predict_frames(ck, frames, out_dir, *, depth_scale: float = 256.0, kitti_sub
     out = absolute(out_dir)
     outputs = output_names(frames, kitti_submission=kitti_submission, panels=panels, ply=ply)
     names = _frame_names(outputs)
-    earlier = check_out_dir(frames, out, kitti_submission=kitti_submission, panels=panels, overwrite=overwrite,
-                            ply=ply)
+    out_args = dict(kitti_submission=kitti_submission, panels=panels, overwrite=overwrite, ply=ply)
+    check_out_dir(frames, out, **out_args)             # before reading the frames: a bad --out stops at once
     stats, read = _check_frames(frames, depth_scale, holdout)
     ks = read_frame_intrinsics(intrinsics, frames) if ply else [None] * len(frames)
     head = {"checkpoint": str(ck.path), "step": ck.step, "depth_png_scale": 256.0, "min_confidence": min_confidence,
             "depth_scale": float(depth_scale), "holdout": float(holdout) or None,
             "intrinsics": str(absolute(intrinsics)) if ply else None}
-    done = {} if kitti_submission else finished_earlier(out, head, frames, names, outputs, say)
-    listing = _Listing(out, head, kitti_submission, records=[done[n] for n in names if n in done],
-                       written=set(earlier) | {f for fs, n in zip(outputs, names) if n in done for f in fs})
     ro = read_out(ml_collections.FrozenConfigDict(ck.config.model), INFERENCE_KEYS)
     options = dict(is_pr=ck.name == "prnet", kitti_submission=kitti_submission, panels=panels,
                    min_confidence=min_confidence, holdout=holdout, say=say)
+    with _locked(out):       # one predict per folder; checked again under the lock (a run that finished meanwhile)
+        earlier = check_out_dir(frames, out, **out_args)
+        done = {} if kitti_submission else finished_earlier(out, head, frames, names, outputs, say)
+        listing = _Listing(out, head, kitti_submission, records=[done[n] for n in names if n in done],
+                           written=set(earlier) | {f for fs, n in zip(outputs, names) if n in done for f in fs})
 
-    def prepare(i):          # the host's work before the network (in the background thread when pipelined)
-        t0 = time.perf_counter()
-        s = read(i)
-        t1 = time.perf_counter()
-        prep = ro.prepare(s["rgb"][None], s["sparse"][None])
-        return s, prep, time.perf_counter() - t1, t1 - t0
+        def prepare(i):      # the host's work before the network (in the background thread when pipelined)
+            t0 = time.perf_counter()
+            s = read(i)
+            t1 = time.perf_counter()
+            prep = ro.prepare(s["rgb"][None], s["sparse"][None])
+            return s, prep, time.perf_counter() - t1, t1 - t0
 
-    def predict(i, prepared):
-        return _predict_frame(ck, ro, _WARM.setdefault(id(ro), set()), frames[i], prepared, stats[i], names[i],
-                              out, listing.written.add, K=ks[i], **options)
+        def predict(i, prepared):
+            return _predict_frame(ck, ro, _WARM.setdefault(id(ro), set()), frames[i], prepared, stats[i], names[i],
+                                  out, listing.written.add, K=ks[i], **options)
 
-    todo = [i for i, n in enumerate(names) if n not in done]
-    stopped = _predict_all(listing, outputs, names, predict, _prefetched(todo, prepare, pipeline))
+        todo = [i for i, n in enumerate(names) if n not in done]
+        stopped = _predict_all(listing, outputs, names, predict, _prefetched(todo, prepare, pipeline))
     if stopped is not None:
         n_rec = len(listing.records)
         where = (f"{PREDICTIONS_FILE} in {out} lists the {n_rec} frame(s) written; run the same command to "
                  f"continue with the other {len(names) - n_rec}") if not kitti_submission else (
                  f"their PNGs are in {out}; the same command predicts all frames again")
+        if n_rec == len(names):      # the signal came during the last frame, which was finished
+            where = f"the signal came during the last frame, which was finished: all are written to {out}"
         raise Interrupted(f"{signal.Signals(stopped).name} after {n_rec} of {len(names)} frames: {where}",
                           exit_code=128 + int(stopped))
     say(f"wrote {len(listing.records) - len(done)} frame(s) to {out}")
     return listing.records
+
+
+@contextlib.contextmanager
+def _locked(out: pathlib.Path):
+    """Within: ``out`` exists and is locked (:func:`prjax.checkpoint.folder_lock`); another predict writing it:
+    :class:`~prjax.errors.FolderBusyError`, one line."""
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise OutputError(f"cannot create the output folder {out}: {e}") from e
+    with folder_lock(out, f"the output folder {out} is in use by another prjax predict: wait for it to finish, "
+                          "or choose another --out"):
+        yield
 
 
 def _frame_names(outputs) -> list[str]:
@@ -163,30 +181,30 @@ class _Listing:
 
 def _predict_all(listing: _Listing, outputs, names, predict, prepared) -> int | None:
     """Predict the frames ``prepared`` yields (``(i, its host work)`` each in turn; ``predict(i, host work)`` ->
-    record) under :class:`StopSignals`; returns the signal that stopped the run between two
-    frames, or None. predictions.json says what was written, whatever happens (a second signal, a failed
-    write)."""
-    stopped = None
+    record) under :class:`StopSignals`; returns the signal that stopped the run between two frames or came
+    during the last one, or None. predictions.json says what was written, whatever happens (a second signal, a
+    failed write)."""
     try:
         try:
             listing.out.mkdir(parents=True, exist_ok=True)
             with StopSignals() as stop, contextlib.closing(prepared):   # SIGINT / SIGTERM: finish the frame,
                 for i, pre in prepared:                                      # record, stop
                     if stop.signum is not None:
-                        stopped = stop.signum
                         break
                     # this frame's files are listed before the first is written (a SIGKILL leaves them
                     # listed: see check_out_dir); its record once all are written
                     listing.write(pending=outputs[i])
                     listing.records.append(predict(i, pre))
+                stopped = stop.signum      # also one that came during the last frame: said, not swallowed
             listing.records.sort(key=lambda r: names.index(r["name"]))
-            listing.write(complete=stopped is None)
+            listing.write(complete=len(listing.records) == len(names))
         except BaseException:      # a second signal, a failed write: predictions.json says what was written
             with contextlib.suppress(OSError):
                 listing.write()
             raise
     except OSError as e:
-        raise OutputError(f"cannot write the predictions in {listing.out}: {e}") from e
+        why = str(e) if isinstance(e, OutputError) else write_failure(e, e.filename or listing.out)
+        raise OutputError(f"cannot write the predictions in {listing.out}: {why}") from e
     return stopped
 
 
