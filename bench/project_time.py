@@ -11,7 +11,6 @@ from __future__ import annotations
 import json
 import os
 import pathlib
-import platform
 import sys
 import tempfile
 import time
@@ -19,18 +18,13 @@ import time
 import numpy as np
 
 from prjax.recording.occlusion import show_through
-from prjax.recording.run import Settings, folder_sources, run_project
+from prjax.recording.projection import project
+from prjax.recording.run import Settings, _Cameras, folder_sources, run_project
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
+from outdoor_predict import cpu_model  # noqa: E402
 
 REAL = pathlib.Path(os.environ.get("PRJAX_REALDATA", pathlib.Path(__file__).resolve().parents[2] / "shared" / "realdata"))
-
-
-def _cpu() -> str:
-    try:
-        info = pathlib.Path("/proc/cpuinfo").read_text().splitlines()
-        get = lambda k: next(l.split(":", 1)[1].strip() for l in info if l.startswith(k))
-        return f"{get('model name')} family {get('cpu family')} model {get('model')}"
-    except (OSError, StopIteration):
-        return platform.processor()
 
 
 def recordings(tmp: pathlib.Path) -> dict:
@@ -46,7 +40,7 @@ def recordings(tmp: pathlib.Path) -> dict:
 
 
 def main(repeat: int) -> dict:
-    out = {"cpu": _cpu(), "cores": os.cpu_count(), "repeat": repeat, "recordings": {}}
+    out = {"cpu": cpu_model(), "cores": os.cpu_count(), "repeat": repeat, "recordings": {}}
     with tempfile.TemporaryDirectory() as d:
         tmp = pathlib.Path(d)
         for name, (img, pc, cal, T, inv) in recordings(tmp).items():
@@ -56,13 +50,11 @@ def main(repeat: int) -> dict:
                 t0 = time.perf_counter()
                 s = run_project(sources, tmp / f"o{r}{abs(hash(name))}", Settings(), log=None)
                 totals.append((time.perf_counter() - t0) / s["frames"])
-                from prjax.recording.run import _Cameras, project_frame
                 cams = _Cameras(None)
                 for src in sources:
                     rgb = src.read_image()
                     K, _ = cams.get(src.rig.camera, rgb.shape[1], rgb.shape[0])
                     xyz = src.read_xyz()
-                    from prjax.recording.projection import project
                     t1 = time.perf_counter()
                     p = project(xyz, src.rig.T_cam_lidar, K, rgb.shape[0], rgb.shape[1])
                     t2 = time.perf_counter()

@@ -268,10 +268,12 @@ def read_transforms(path, stems: list[str], invert: bool = False) -> dict[str, n
             raise DataError(f"transform folder {path}: no {missing[0]}.txt ({len(missing)} of {len(stems)} clouds "
                             f"have no transform file)")
         rows = {s: np.concatenate(_numbers(path / f"{s}.txt")) for s in stems}
+        per_frame = True
     elif path.is_file():
         lines = _numbers(path)
         flat = np.concatenate(lines) if lines else np.zeros(0)
-        if flat.size == 16:
+        per_frame = flat.size != 16
+        if not per_frame:
             rows = {s: flat for s in stems}
         elif len(lines) == len(stems) and all(l.size == 16 for l in lines):
             rows = dict(zip(stems, lines))
@@ -282,7 +284,7 @@ def read_transforms(path, stems: list[str], invert: bool = False) -> dict[str, n
         raise DataError(f"transform file {path} does not exist")
     out = {}
     for s, r in rows.items():
-        T = check_rigid(r, f"{path}" + (f" ({s})" if len(set(map(id, rows.values()))) > 1 else ""))
+        T = check_rigid(r, f"{path} ({s})" if per_frame else str(path))
         out[s] = np.linalg.inv(T) if invert else T
     return out
 

@@ -26,11 +26,6 @@ POSE_FORMATS = ("matrix", "tum", "oxts")
 EARTH_RADIUS = 6378137.0
 
 
-def _rotation_from_quaternion(q) -> np.ndarray:
-    from scipy.spatial.transform import Rotation
-    return Rotation.from_quat(q).as_matrix()                   # scipy's order: x, y, z, w (TUM's)
-
-
 def read_tum(path, times: np.ndarray) -> np.ndarray:
     """(N, 4, 4) sensor-to-world poses interpolated at ``times`` from a TUM trajectory file."""
     from scipy.spatial.transform import Rotation, Slerp
@@ -58,7 +53,7 @@ def read_tum(path, times: np.ndarray) -> np.ndarray:
     if np.any(np.abs(norms - 1) > 1e-3):
         raise DataError(f"TUM trajectory {path}: a quaternion is not unit length (norm {norms.min():.4f}-"
                         f"{norms.max():.4f}); the order is qx qy qz qw")
-    slerp = Slerp(t, Rotation.from_quat(a[:, 4:8]))
+    slerp = Slerp(t, Rotation.from_quat(a[:, 4:8]))           # scipy's order: x, y, z, w (TUM's)
     R = slerp(times).as_matrix()
     pos = np.stack([np.interp(times, t, a[:, k]) for k in (1, 2, 3)], axis=1)
     P = np.tile(np.eye(4), (len(times), 1, 1))

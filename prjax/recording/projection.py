@@ -47,11 +47,10 @@ def pixel_coords(p_cam: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, np.ndarr
 
 
 def count_in_image(xyz, T_cam_lidar, K, height, width, min_depth: float = 0.1) -> int:
-    """How many points land in the image in front of the camera (for the "inverse transform?" check)."""
-    p = to_camera(xyz, T_cam_lidar)
-    ok = np.all(np.isfinite(p), axis=1) & (p[:, 2] >= min_depth)
-    u, v = pixel_coords(p[ok], K)
-    return int(np.count_nonzero((u >= 0) & (u < width) & (v >= 0) & (v < height)))
+    """How many points land in the image in front of the camera (for the "inverse transform?" check): the
+    projection's own count, before the encoding's limits."""
+    c = project(xyz, T_cam_lidar, K, height, width, min_depth=min_depth).counts
+    return c["in_image"] + c["beyond_encoding"]
 
 
 def project(xyz: np.ndarray, T_cam_lidar: np.ndarray, K: np.ndarray, height: int, width: int, *,

@@ -169,7 +169,9 @@ def _no_point_message(src: Source, xyz, K, h, w, min_depth) -> str:
 
 
 def project_frame(src: Source, settings: Settings, cameras: _Cameras):
-    """(rgb, projection, K of the written pinhole, points removed as show-through) of one frame."""
+    """(rgb, projection, the map to write, K of the written pinhole, points removed as show-through) of one
+    frame; the projection is the unfiltered z-buffer (its counts are those of frames.txt), the map to write is
+    its encoding with the show-through filter applied when it is on."""
     rgb = src.read_image()
     h, w = rgb.shape[:2]
     cam = src.rig.camera
@@ -184,11 +186,10 @@ def project_frame(src: Source, settings: Settings, cameras: _Cameras):
                    min_depth=settings.min_depth)
     if proj.counts["pixels"] == 0:
         raise DataError(_no_point_message(src, xyz, K_new, h, w, settings.min_depth))
-    removed = 0
+    encoded, removed = proj.encoded, 0
     if settings.occlusion is not None:
-        proj.encoded, removed = remove_show_through(proj.encoded, settings.occlusion)
-        proj.depth[proj.encoded == 0] = 0
-    return undistort(rgb), proj, K_new, removed
+        encoded, removed = remove_show_through(proj.encoded, settings.occlusion)
+    return undistort(rgb), proj, encoded, K_new, removed
 
 
 def run_project(sources: Iterable[Source], out, settings: Settings, *, inputs=(), overwrite: bool = False,
@@ -202,8 +203,8 @@ def run_project(sources: Iterable[Source], out, settings: Settings, *, inputs=()
     with StopSignals() as stop:
         for src in sources:
             t0 = time.perf_counter()
-            rgb, proj, K, removed = project_frame(src, settings, cameras)
-            writer.write(src.name, rgb, proj.encoded, K,
+            rgb, proj, encoded, K, removed = project_frame(src, settings, cameras)
+            writer.write(src.name, rgb, encoded, K,
                          frame_line(src.name, src.image_label, src.cloud_label, proj.counts, removed, src.dt))
             secs += time.perf_counter() - t0
             n += 1
@@ -274,15 +275,16 @@ def run_accumulate(images, clouds, calib, out, settings: Settings, acc, *, T_cam
             win = [stems[j] for j in window_indices(i, len(stems), acc.window)]
             cache.keep(win)
             src.read_xyz = (lambda s=src.name: cache.get(s))
-            rgb, proj, K, removed = project_frame(src, settings, cameras)
+            rgb, proj, encoded, K, removed = project_frame(src, settings, cameras)
             h, w = rgb.shape[:2]
             to_cam = Tc[src.name] @ np.linalg.inv(L[src.name])
-            maps = [sweep_map(cache.get(s), to_cam @ L[s], K, h, w, depth_scale=settings.depth_scale,
+            maps = [proj.depth.astype(np.float32) if s == src.name else      # the own sweep: projected already
+                    sweep_map(cache.get(s), to_cam @ L[s], K, h, w, depth_scale=settings.depth_scale,
                               min_depth=settings.min_depth) for s in win]
             a = accumulate_maps(maps, win.index(src.name), acc, settings.depth_scale)
             gt_line = "\t".join([src.name, f"{win[0]}-{win[-1]}"] + [str(a.counts[k]) for k in ACCUMULATE_COLUMNS[2:]])
-            writer.write(src.name, rgb, proj.encoded, K, frame_line(src.name, src.image_label, src.cloud_label,
-                                                                   proj.counts, removed, None), a.encoded, gt_line)
+            writer.write(src.name, rgb, encoded, K, frame_line(src.name, src.image_label, src.cloud_label,
+                                                              proj.counts, removed, None), a.encoded, gt_line)
             n += 1
             dens.append(a.counts["pixels"] / max(a.counts["own_pixels"], 1))
             if log and (n == 1 or n % 20 == 0 or n == len(sources)):
